@@ -1,0 +1,490 @@
+"""Zenoh bus adapter: configuration from plain values, publish, subscribe, liveliness (eclipse-zenoh 1.x).
+
+zenoh-python has no asyncio API and its callbacks run on zenoh's threads, where blocking is
+forbidden. So every subscription here is a Python callback that only copies the payload out of
+the sample and appends it to a bounded :class:`Receiver` (a short lock, never a wait), counting
+what it has to drop; the process loop polls or drains receivers from its own thread, optionally
+sleeping in :meth:`Bus.wait` until any receiver has something. No maths, no decoding in callbacks.
+
+Usage::
+
+    settings = ZenohSettings(mode="peer", listen=("tcp/127.0.0.1:7447",))
+    with Bus(settings) as bus:
+        tracks = bus.subscribe(keys.all_tracks_expr("alpha", "local"), capacity=256)
+        peers = bus.watch_alive(keys.alive_expr("alpha", "payload"))
+        bus.declare_alive(keys.alive_key("alpha", "payload", "uav3"))
+        while running:
+            bus.wait(0.1)
+            for msg in tracks.drain():      # Received(key, payload, rx_monotonic_s)
+                ...
+            for ev in peers.drain():        # AliveEvent(key, alive, rx_monotonic_s)
+                ...
+            bus.publish(keys.tracks_key("alpha", 3, "local"), wire.encode(batch))
+
+Quirks of zenoh-python 1.x this module absorbs (see also the test helper):
+
+- The default config listens on ``tcp/[::]:0`` in peer mode (all interfaces): the builder always
+  writes ``listen/endpoints``, empty if none are given.
+- A client whose router is down fails in ``zenoh.open`` (``ZError: Unable to connect``); a peer
+  whose connect endpoint is down opens anyway (after ~0.5 s) and keeps retrying.
+- Bad config values raise ``zenoh.ZError`` from ``insert_json5``; here they are refused earlier
+  with a ValueError naming the field.
+- ``zenoh.RingChannel`` drops silently and ``zenoh.FifoChannel`` blocks zenoh's thread when full;
+  hence the counting Python-side :class:`Receiver`.
+- Liveliness: a token's DELETE reaches watchers when its session closes or its process dies (the
+  TCP link closes); ``history=True`` reports tokens already present.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Generic, Literal, NamedTuple, TypeVar
+
+import zenoh
+
+Mode = Literal["peer", "client", "router"]
+DropPolicy = Literal["oldest", "newest"]
+
+MODES = ("peer", "client", "router")
+PROTOCOLS = ("tcp", "udp", "tls", "quic")
+DEFAULT_CAPACITY = 1024
+DEFAULT_MAX_PAYLOAD_BYTES = 8 * 1024 * 1024  # > the largest wire message (20,000 tracks = 5.1 MB)
+
+_ENDPOINT_RE = re.compile(
+    r"(?P<proto>[a-z]+)/(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):(?P<port>[0-9]{1,5})"
+)
+_EXTRA_KEY_RE = re.compile(r"[a-z_]+(/[a-z_0-9]+)*")
+_RESERVED_EXTRA = ("mode", "listen", "connect", "scouting")
+
+T = TypeVar("T")
+
+
+class BusError(RuntimeError):
+    """The bus could not do what was asked (open failed, closed, bad key expression)."""
+
+
+class Received(NamedTuple):
+    """One sample of a data subscription: ``payload`` is a private copy of the bytes."""
+
+    key: str
+    payload: bytes
+    rx_monotonic_s: float
+
+
+class AliveEvent(NamedTuple):
+    """A liveliness token appeared (``alive=True``) or went away (``alive=False``)."""
+
+    key: str
+    alive: bool
+    rx_monotonic_s: float
+
+
+def _bad(field_name: str, value: object, why: str) -> ValueError:
+    return ValueError(f"zenoh.{field_name}={value!r}: {why}")
+
+
+def check_endpoint(field_name: str, endpoint: object, *, listen: bool) -> str:
+    """``<proto>/<host>:<port>`` with proto tcp|udp|tls|quic, host a name, IPv4 or [IPv6], port 1..65535
+    (0 allowed for listen endpoints: the system picks one). Raises ValueError naming the field."""
+    if not isinstance(endpoint, str):
+        raise _bad(field_name, endpoint, "an endpoint must be a string like 'tcp/127.0.0.1:7447'")
+    m = _ENDPOINT_RE.fullmatch(endpoint)
+    if m is None:
+        raise _bad(field_name, endpoint, "not of the form <proto>/<host>:<port>, e.g. 'tcp/127.0.0.1:7447'")
+    if m["proto"] not in PROTOCOLS:
+        raise _bad(field_name, endpoint, f"protocol {m['proto']!r} is not one of {PROTOCOLS}")
+    port = int(m["port"])
+    if not (0 if listen else 1) <= port <= 65535:
+        raise _bad(field_name, endpoint, f"port {port} outside [{0 if listen else 1}, 65535]")
+    return endpoint
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    """Plain-value Zenoh configuration (from the process's TOML config or flags).
+
+    ``mode``: ``peer`` (UAVs, peer-to-peer), ``client`` (through a router), ``router`` (serves;
+    ``zenohd`` in deployments). ``listen`` / ``connect``: endpoints ``tcp/127.0.0.1:7447``.
+    ``multicast_scouting``: UDP multicast discovery (off by default; tests keep it off).
+    ``gossip_scouting``: peers learn of each other through the peers they connect to (on by
+    default, as in zenoh). ``extra``: further config paths -> JSON-serialisable values, inserted
+    last (e.g. TLS certificate paths under ``transport/link/tls``), not one of mode, listen,
+    connect, scouting.
+
+    Rules: a router must listen somewhere; a client must not listen and must connect somewhere
+    unless multicast scouting is on. Refusals are ValueErrors naming the field and the value.
+    """
+
+    mode: Mode = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    gossip_scouting: bool = True
+    extra: Mapping[str, object] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise _bad("mode", self.mode, f"must be one of {MODES}")
+        for name in ("listen", "connect"):
+            value = getattr(self, name)
+            if isinstance(value, str) or not isinstance(value, tuple | list):
+                raise _bad(name, value, "must be a list of endpoints")
+            object.__setattr__(self, name, tuple(value))
+            for i, ep in enumerate(self.__getattribute__(name)):
+                check_endpoint(f"{name}[{i}]", ep, listen=name == "listen")
+        for name in ("multicast_scouting", "gossip_scouting"):
+            if not isinstance(getattr(self, name), bool):
+                raise _bad(name, getattr(self, name), "must be true or false")
+        if self.mode == "router" and not self.listen:
+            raise _bad("listen", self.listen, "a router must listen on at least one endpoint")
+        if self.mode == "client" and self.listen:
+            raise _bad("listen", self.listen, "a client does not listen; use mode 'peer' or 'router'")
+        if self.mode == "client" and not self.connect and not self.multicast_scouting:
+            raise _bad("connect", self.connect, "a client needs a router endpoint (or multicast scouting)")
+        if not isinstance(self.extra, Mapping):
+            raise _bad("extra", self.extra, "must be a table of config path -> value")
+        for key, value in self.extra.items():
+            if not isinstance(key, str) or not _EXTRA_KEY_RE.fullmatch(key):
+                raise _bad("extra", key, "config paths look like 'transport/link/tls/root_ca_certificate'")
+            if key.split("/")[0] in _RESERVED_EXTRA:
+                raise _bad(f"extra.{key}", value, "set by the named settings, not through extra")
+            try:
+                json.dumps(value, allow_nan=False)
+            except (TypeError, ValueError) as exc:
+                raise _bad(f"extra.{key}", value, f"not JSON-serialisable ({exc})") from None
+
+
+def build_config(settings: ZenohSettings) -> zenoh.Config:
+    """A ``zenoh.Config`` from ``settings`` (validated at their construction)."""
+    if not isinstance(settings, ZenohSettings):
+        raise TypeError(f"settings must be ZenohSettings, not {type(settings).__name__}")
+    cfg = zenoh.Config()
+    items: list[tuple[str, object]] = [
+        ("mode", settings.mode),
+        ("listen/endpoints", list(settings.listen)),
+        ("connect/endpoints", list(settings.connect)),
+        ("scouting/multicast/enabled", settings.multicast_scouting),
+        ("scouting/gossip/enabled", settings.gossip_scouting),
+        *settings.extra.items(),
+    ]
+    for key, value in items:
+        try:
+            cfg.insert_json5(key, json.dumps(value))
+        except zenoh.ZError as exc:
+            raise ValueError(f"zenoh.{key}={value!r}: refused by zenoh ({exc})") from None
+    return cfg
+
+
+class Receiver(Generic[T]):
+    """Bounded, thread-safe hand-off from zenoh's callback threads to the process loop.
+
+    ``capacity`` items at most; when full, ``drop="oldest"`` evicts the oldest item (keep the
+    freshest data: the default) and ``drop="newest"`` refuses the incoming one; either way
+    ``dropped`` counts it. ``received`` counts every item offered. The loop side never blocks
+    unless asked to (:meth:`wait`).
+    """
+
+    def __init__(
+        self,
+        capacity: int = DEFAULT_CAPACITY,
+        drop: DropPolicy = "oldest",
+        wakeup: threading.Event | None = None,
+    ):
+        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
+            raise ValueError(f"capacity={capacity!r}: must be an integer >= 1")
+        if drop not in ("oldest", "newest"):
+            raise ValueError(f"drop={drop!r}: must be 'oldest' or 'newest'")
+        self.capacity = capacity
+        self.drop = drop
+        self._items: deque[T] = deque()
+        self._cond = threading.Condition(threading.Lock())
+        self._wakeup = wakeup
+        self._undeclare: Callable[[], None] | None = None
+        self.received = 0
+        self.dropped = 0
+        self.refused = 0  # offered items refused before queueing (oversize payloads, callback errors)
+
+    def push(self, item: T) -> None:
+        """Offer one item (called from zenoh's thread; never blocks beyond a short lock)."""
+        with self._cond:
+            self.received += 1
+            if len(self._items) >= self.capacity:
+                self.dropped += 1
+                if self.drop == "oldest":
+                    self._items.popleft()
+                    self._items.append(item)
+            else:
+                self._items.append(item)
+            self._cond.notify()
+        if self._wakeup is not None:  # also on a drop: the loop is behind and should run
+            self._wakeup.set()
+
+    def refuse(self) -> None:
+        """Count an item refused before queueing (called from zenoh's thread)."""
+        with self._cond:
+            self.refused += 1
+
+    def poll(self) -> T | None:
+        """The oldest queued item, or None at once when empty."""
+        with self._cond:
+            return self._items.popleft() if self._items else None
+
+    def drain(self, max_items: int | None = None) -> list[T]:
+        """Every queued item (at most ``max_items``), oldest first; never blocks."""
+        with self._cond:
+            if max_items is None or max_items >= len(self._items):
+                out = list(self._items)
+                self._items.clear()
+            else:
+                out = [self._items.popleft() for _ in range(max_items)]
+        return out
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block the calling (loop) thread until an item is queued or ``timeout_s`` passes."""
+        with self._cond:
+            return self._cond.wait_for(lambda: bool(self._items), timeout=timeout_s)
+
+    def get(self, timeout_s: float) -> T | None:
+        """:meth:`wait` then :meth:`poll`: the oldest item, or None after ``timeout_s``."""
+        return self.poll() if self.wait(timeout_s) else None
+
+    def __len__(self) -> int:
+        with self._cond:
+            return len(self._items)
+
+    def close(self) -> None:
+        """Undeclare the underlying subscription (idempotent); queued items stay readable."""
+        undeclare, self._undeclare = self._undeclare, None
+        if undeclare is not None:
+            undeclare()
+
+
+class AliveToken:
+    """A declared liveliness token; :meth:`undeclare` withdraws it (also done by Bus.close)."""
+
+    def __init__(self, key: str, token: zenoh.LivelinessToken, forget: Callable[[AliveToken], None]):
+        self.key = key
+        self._token: zenoh.LivelinessToken | None = token
+        self._forget = forget
+
+    def undeclare(self) -> None:
+        token, self._token = self._token, None
+        if token is not None:
+            token.undeclare()
+            self._forget(self)
+
+
+class Bus:
+    """One Zenoh session: publishers by key, counting receivers, liveliness tokens and watchers.
+
+    Not thread-safe on the loop side: call it from the process loop only (callbacks never touch
+    it). :meth:`close` (or leaving the ``with`` block) undeclares everything and closes the session.
+    """
+
+    def __init__(self, settings: ZenohSettings, *, max_payload_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES):
+        self.settings = settings
+        self._config = build_config(settings)
+        self.max_payload_bytes = max_payload_bytes
+        self._session: zenoh.Session | None = None
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._receivers: list[Receiver] = []
+        self._subscribers: list[zenoh.Subscriber] = []
+        self._tokens: list[AliveToken] = []
+        self.wakeup = threading.Event()
+
+    # -- lifecycle
+    def open(self) -> Bus:
+        """Open the session; raises BusError with zenoh's reason (e.g. a client's router is down)."""
+        if self._session is not None:
+            return self
+        try:
+            self._session = zenoh.open(self._config)
+        except zenoh.ZError as exc:
+            raise BusError(
+                f"zenoh.open ({self.settings.mode}, connect={list(self.settings.connect)}) failed: {exc}"
+            ) from None
+        return self
+
+    def close(self) -> None:
+        """Undeclare tokens, subscriptions and publishers, then close the session (idempotent)."""
+        session, self._session = self._session, None
+        if session is None:
+            return
+        for token in list(self._tokens):
+            token.undeclare()
+        for rx in self._receivers:
+            rx.close()
+        for pub in self._publishers.values():
+            pub.undeclare()
+        self._publishers.clear()
+        session.close()
+
+    def __enter__(self) -> Bus:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def is_open(self) -> bool:
+        return self._session is not None
+
+    @property
+    def session(self) -> zenoh.Session:
+        """The underlying ``zenoh.Session`` (for what this adapter does not wrap)."""
+        if self._session is None:
+            raise BusError("the bus is not open")
+        return self._session
+
+    def zid(self) -> str:
+        """This session's Zenoh id (hex string)."""
+        return str(self.session.zid())
+
+    # -- publishing
+    def declare_publisher(
+        self, key: str, *, block: bool = False, express: bool = False, priority: str = "data"
+    ) -> None:
+        """Declare (once) the publisher of ``key``. ``block``: congestion control BLOCK (never drop;
+        for alerts) instead of DROP (never stall the loop; for tracks and detections). ``priority``:
+        a zenoh Priority name in lower case (real_time, interactive_high, ..., data, background)."""
+        if key in self._publishers:
+            return
+        prio = getattr(zenoh.Priority, priority.upper(), None) if isinstance(priority, str) else None
+        if prio is None:
+            raise ValueError(f"priority={priority!r}: not a zenoh priority name")
+        try:
+            self._publishers[key] = self.session.declare_publisher(
+                key,
+                congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
+                priority=prio,
+                express=express,
+                reliability=zenoh.Reliability.RELIABLE,
+            )
+        except zenoh.ZError as exc:
+            raise BusError(f"declare_publisher({key!r}): {exc}") from None
+
+    def publish(self, key: str, payload: bytes) -> None:
+        """Put ``payload`` on ``key`` (declaring its publisher on first use, with DROP congestion)."""
+        if key not in self._publishers:
+            self.declare_publisher(key)
+        self._publishers[key].put(payload)
+
+    def has_subscribers(self, key: str) -> bool:
+        """Whether any subscriber anywhere matches ``key`` (declares its publisher if needed)."""
+        if key not in self._publishers:
+            self.declare_publisher(key)
+        return bool(self._publishers[key].matching_status)
+
+    def wait_for_subscribers(self, key: str, timeout_s: float) -> bool:
+        """Block the loop until some subscriber matches ``key`` or ``timeout_s`` passes (readiness for
+        tests and start-up; event-driven through a matching listener, no polling)."""
+        if key not in self._publishers:
+            self.declare_publisher(key)
+        pub = self._publishers[key]
+        matched = threading.Event()
+
+        def on_status(status: zenoh.MatchingStatus) -> None:
+            if status.matching:
+                matched.set()
+
+        listener = pub.declare_matching_listener(on_status)
+        try:
+            return bool(pub.matching_status) or matched.wait(timeout_s)
+        finally:
+            listener.undeclare()
+
+    # -- subscribing
+    def subscribe(
+        self, key_expr: str, *, capacity: int = DEFAULT_CAPACITY, drop: DropPolicy = "oldest"
+    ) -> Receiver[Received]:
+        """A :class:`Receiver` of :class:`Received` samples on ``key_expr`` (wildcards allowed).
+
+        Payloads larger than ``max_payload_bytes`` are refused in the callback (``refused``
+        counter) before being copied; DELETE samples are ignored.
+        """
+        rx: Receiver[Received] = Receiver(capacity, drop, self.wakeup)
+        limit = self.max_payload_bytes
+        put_kind = zenoh.SampleKind.PUT
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                if sample.kind != put_kind:
+                    return
+                zbytes = sample.payload
+                if len(zbytes) > limit:
+                    rx.refuse()
+                    return
+                rx.push(Received(str(sample.key_expr), zbytes.to_bytes(), time.monotonic()))
+            except Exception:  # a callback must never raise into zenoh
+                rx.refuse()
+
+        try:
+            sub = self.session.declare_subscriber(key_expr, on_sample)
+        except zenoh.ZError as exc:
+            raise BusError(f"declare_subscriber({key_expr!r}): {exc}") from None
+        return self._register(rx, sub)
+
+    # -- liveliness
+    def declare_alive(self, key: str) -> AliveToken:
+        """Declare a liveliness token on ``key`` (payload.keys.alive_key); peers see it join, and
+        leave when it is undeclared, the bus closes or the process dies."""
+        try:
+            token = self.session.liveliness().declare_token(key)
+        except zenoh.ZError as exc:
+            raise BusError(f"declare_token({key!r}): {exc}") from None
+        handle = AliveToken(key, token, self._tokens.remove)
+        self._tokens.append(handle)
+        return handle
+
+    def watch_alive(
+        self, key_expr: str, *, history: bool = True, capacity: int = DEFAULT_CAPACITY
+    ) -> Receiver[AliveEvent]:
+        """A :class:`Receiver` of :class:`AliveEvent` for tokens matching ``key_expr``; with
+        ``history`` the tokens already present are reported first as joins. Drops nothing
+        silently: ``drop="newest"`` keeps the earliest events and counts the rest."""
+        rx: Receiver[AliveEvent] = Receiver(capacity, "newest", self.wakeup)
+        put_kind = zenoh.SampleKind.PUT
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                rx.push(AliveEvent(str(sample.key_expr), sample.kind == put_kind, time.monotonic()))
+            except Exception:  # a callback must never raise into zenoh
+                rx.refuse()
+
+        try:
+            sub = self.session.liveliness().declare_subscriber(key_expr, on_sample, history=history)
+        except zenoh.ZError as exc:
+            raise BusError(f"liveliness subscriber({key_expr!r}): {exc}") from None
+        return self._register(rx, sub)
+
+    def _register(self, rx: Receiver, sub: zenoh.Subscriber) -> Receiver:
+        self._subscribers.append(sub)
+        self._receivers.append(rx)
+        rx._undeclare = sub.undeclare
+        return rx
+
+    # -- the loop side
+    def wait(self, timeout_s: float) -> bool:
+        """Block until any receiver of this bus got an item since the last call, or ``timeout_s``.
+
+        Clears the flag before returning, so: ``bus.wait(t)`` then drain every receiver; an item
+        arriving during the drain sets the flag again and the next wait returns at once.
+        """
+        got = self.wakeup.wait(timeout_s)
+        self.wakeup.clear()
+        return got
+
+    def stats(self) -> dict[str, int]:
+        """Totals over this bus's receivers: ``received``, ``dropped``, ``refused``, ``queued``."""
+        return {
+            "received": sum(r.received for r in self._receivers),
+            "dropped": sum(r.dropped for r in self._receivers),
+            "refused": sum(r.refused for r in self._receivers),
+            "queued": sum(len(r) for r in self._receivers),
+        }

@@ -1,0 +1,355 @@
+"""Zenoh bus adapter: config builder, receivers, and real sessions in separate processes over loopback TCP.
+
+Readiness is a ``READY`` line from the helper (tests/payload/zenoh_peer_helper.py) plus event-driven
+waits (liveliness, matching listeners, receivers), each bounded by a timeout; never a sleep.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import selectors
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from payload import keys, wire
+from payload.adapters.zenoh_bus import AliveEvent, Bus, BusError, Receiver, ZenohSettings, build_config
+
+HELPER = Path(__file__).with_name("zenoh_peer_helper.py")
+REPO = Path(__file__).resolve().parents[2]
+TIMEOUT_S = 20.0
+_swarm_counter = itertools.count()
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def new_swarm() -> str:
+    return f"t{os.getpid()}-{next(_swarm_counter)}"
+
+
+def loopback(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+class Helper:
+    """One helper process: started with the venv's python, read for its READY line, killed by PID."""
+
+    def __init__(self, *args: str):
+        self.stderr = tempfile.TemporaryFile()  # noqa: SIM115 - closed in stop(), after the process
+        self.proc = subprocess.Popen(
+            [sys.executable, str(HELPER), *args],
+            cwd=REPO,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self.stderr,
+        )
+        self._buf = b""
+
+    def wait_ready(self, timeout_s: float = TIMEOUT_S) -> str:
+        """The zid from the helper's ``READY <zid>`` line; fails on timeout, exit or another line."""
+        deadline = time.monotonic() + timeout_s
+        with selectors.DefaultSelector() as sel:
+            sel.register(self.proc.stdout, selectors.EVENT_READ)
+            while b"\n" not in self._buf:
+                left = deadline - time.monotonic()
+                if left <= 0 or not sel.select(left):
+                    pytest.fail(f"helper not ready in {timeout_s} s: {self.diagnostics()}")
+                chunk = os.read(self.proc.stdout.fileno(), 4096)
+                if not chunk:
+                    pytest.fail(f"helper exited before READY: {self.diagnostics()}")
+                self._buf += chunk
+        line = self._buf.split(b"\n", 1)[0].decode()
+        assert line.startswith("READY "), f"{line!r}: {self.diagnostics()}"
+        return line.split()[1]
+
+    def diagnostics(self) -> str:
+        self.stderr.seek(0)
+        return f"rc={self.proc.poll()} stdout={self._buf[-500:]!r} stderr={self.stderr.read()[-2000:]!r}"
+
+    def kill(self) -> None:
+        """SIGKILL by PID: no clean shutdown, the kernel closes its sockets."""
+        if self.proc.poll() is None:
+            os.kill(self.proc.pid, signal.SIGKILL)
+        self.proc.wait(timeout=TIMEOUT_S)
+
+    def stop(self) -> None:
+        """Close stdin (clean exit); SIGKILL by PID if it does not exit in time."""
+        if self.proc.poll() is None:
+            try:
+                self.proc.stdin.close()
+                self.proc.wait(timeout=5)
+            except (subprocess.TimeoutExpired, BrokenPipeError):
+                self.kill()
+        self.proc.stdout.close()
+        self.stderr.close()
+
+
+@pytest.fixture
+def helpers():
+    started: list[Helper] = []
+
+    def start(*args: str) -> Helper:
+        h = Helper(*args)
+        started.append(h)
+        return h
+
+    try:
+        yield start
+    finally:
+        for h in started:
+            h.stop()
+
+
+def echo_args(swarm: str, mode: str, connect: str, ident: str = "helper") -> tuple[list[str], dict[str, str]]:
+    k = {
+        "sub": f"gwtest/{swarm}/in",
+        "pub": f"gwtest/{swarm}/out",
+        "refused": f"gwtest/{swarm}/refused",
+        "alive": keys.alive_key(swarm, "payload", ident),
+    }
+    args = ["echo", "--mode", mode, "--connect", connect, "--timeout", str(TIMEOUT_S)]
+    for name, value in k.items():
+        args += [f"--{name}", value]
+    return args, k
+
+
+def sample_messages() -> list[bytes]:
+    rng = np.random.default_rng(17)
+    n = 200
+    A = rng.normal(size=(n, 6, 6))
+    tracks = wire.TrackBatch(
+        uav_id=2,
+        kind="local",
+        t_s=12.5,
+        track_id=np.arange(n, dtype=np.uint64) + np.uint64(2**40),
+        state=rng.normal(size=(n, 6)) * 100,
+        covariance=A @ np.swapaxes(A, 1, 2) + np.eye(6),
+        seq=9,
+    )
+    dets = wire.DetectionBatch(
+        uav_id=2,
+        t_s=12.5,
+        range_m=rng.uniform(100, 900, 30),
+        azimuth_rad=rng.uniform(-3, 3, 30),
+        elevation_rad=rng.uniform(-1.5, 0, 30),
+        sigma_range_m=np.full(30, 10.0),
+        sigma_azimuth_rad=np.full(30, 5e-3),
+        sigma_elevation_rad=np.full(30, 5e-3),
+    )
+    alert = wire.Alert(
+        track_id=2**40 + 3,
+        t_s=12.5,
+        behaviour="weaving",
+        level="suspicious",
+        lat_deg=51.35,
+        lon_deg=-1.99,
+        text="track weaving",
+        seq=1,
+    )
+    return [wire.encode(dets), wire.encode(tracks), wire.encode(alert)]
+
+
+def exchange_and_refuse(bus: Bus, k: dict[str, str], out: Receiver, refused: Receiver) -> None:
+    """Messages cross to the helper process, are decoded there and come back re-encoded identically;
+    malformed ones come back as the helper's refusal reason."""
+    assert bus.wait_for_subscribers(k["sub"], TIMEOUT_S), "the helper's subscriber never matched"
+    for data in sample_messages():
+        bus.publish(k["sub"], data)
+        got = out.get(TIMEOUT_S)
+        assert got is not None, "no echo from the helper"
+        assert got.key == k["pub"] and got.payload == data
+    good = sample_messages()[1]
+    for bad, reason in (
+        (b"garbage-garbage", b"bad_magic"),
+        (good[:-3], b"truncated"),
+        (good[:6] + b"\x07" + good[7:], b"bad_type"),
+    ):
+        bus.publish(k["sub"], bad)
+        got = refused.get(TIMEOUT_S)
+        assert got is not None and got.payload == reason
+
+
+def next_alive(rx: Receiver[AliveEvent]) -> AliveEvent:
+    ev = rx.get(TIMEOUT_S)
+    assert ev is not None, "no liveliness event"
+    return ev
+
+
+# ---------------------------------------------------------------- two processes, peer to peer
+
+
+def test_peer_to_peer_across_processes_with_liveliness(helpers):
+    swarm, port = new_swarm(), free_port()
+    settings = ZenohSettings(mode="peer", listen=(loopback(port),), gossip_scouting=False)
+    with Bus(settings) as bus:
+        args, k = echo_args(swarm, "peer", loopback(port))
+        out, refused = bus.subscribe(k["pub"]), bus.subscribe(k["refused"])
+        alive = bus.watch_alive(keys.alive_expr(swarm))
+        helper = helpers(*args)
+        zid = helper.wait_ready()
+        assert zid != bus.zid()
+        assert next_alive(alive)[:2] == (k["alive"], True)
+        exchange_and_refuse(bus, k, out, refused)
+        helper.kill()
+        assert next_alive(alive)[:2] == (k["alive"], False)
+        assert bus.stats()["dropped"] == 0
+
+
+# ---------------------------------------------------------------- three processes, through a router
+
+
+def test_clients_through_a_router_process(helpers):
+    swarm, port = new_swarm(), free_port()
+    router = helpers("router", "--listen", loopback(port))
+    router.wait_ready()
+    settings = ZenohSettings(mode="client", connect=(loopback(port),), gossip_scouting=False)
+    with Bus(settings) as bus:
+        args, k = echo_args(swarm, "client", loopback(port))
+        out, refused = bus.subscribe(k["pub"]), bus.subscribe(k["refused"])
+        helper = helpers(*args)
+        helper.wait_ready()
+        # declared after the helper's token exists: history reports it as a join
+        alive = bus.watch_alive(keys.alive_expr(swarm, "payload"), history=True)
+        assert next_alive(alive)[:2] == (k["alive"], True)
+        exchange_and_refuse(bus, k, out, refused)
+        helper.kill()
+        assert next_alive(alive)[:2] == (k["alive"], False)
+    assert router.proc.poll() is None, "the router died"
+
+
+def test_client_refuses_to_open_without_its_router():
+    bus = Bus(ZenohSettings(mode="client", connect=(loopback(free_port()),)))
+    with pytest.raises(BusError, match="zenoh.open"):
+        bus.open()
+    assert not bus.is_open
+
+
+# ---------------------------------------------------------------- one session: bounded receivers
+
+
+@pytest.mark.parametrize(("drop", "kept"), [("oldest", range(45, 50)), ("newest", range(0, 5))])
+def test_subscription_is_bounded_and_counts_drops(drop, kept):
+    with Bus(ZenohSettings(mode="peer", gossip_scouting=False)) as bus:
+        key = f"gwtest/{new_swarm()}/burst"
+        rx = bus.subscribe(key, capacity=5, drop=drop)
+        for i in range(50):
+            bus.publish(key, i.to_bytes(2, "little"))
+        deadline = time.monotonic() + TIMEOUT_S
+        while rx.received < 50:  # each wait returns at the next delivery
+            assert time.monotonic() < deadline, f"only {rx.received} of 50 delivered"
+            bus.wait(1.0)
+        assert (rx.received, rx.dropped, len(rx)) == (50, 45, 5)
+        assert [int.from_bytes(m.payload, "little") for m in rx.drain()] == list(kept)
+        assert bus.stats() == {"received": 50, "dropped": 45, "refused": 0, "queued": 0}
+
+
+def test_oversize_payload_refused_in_the_callback():
+    with Bus(ZenohSettings(mode="peer", gossip_scouting=False), max_payload_bytes=100) as bus:
+        key = f"gwtest/{new_swarm()}/size"
+        rx = bus.subscribe(key)
+        bus.publish(key, b"x" * 101)
+        bus.publish(key, b"y" * 100)
+        got = rx.get(TIMEOUT_S)
+        assert got is not None and got.payload == b"y" * 100
+        assert rx.refused == 1 and rx.received == 1
+
+
+def test_liveliness_token_undeclared_in_the_same_process():
+    swarm = new_swarm()
+    with Bus(ZenohSettings(mode="peer", gossip_scouting=False)) as bus:
+        watch = bus.watch_alive(keys.alive_expr(swarm))
+        token = bus.declare_alive(keys.alive_key(swarm, "groundlink", "g1"))
+        assert next_alive(watch)[:2] == (token.key, True)
+        token.undeclare()
+        assert next_alive(watch)[:2] == (token.key, False)
+
+
+def test_receiver_hands_items_across_threads_without_blocking_the_producer():
+    rx: Receiver[int] = Receiver(capacity=3)
+    assert rx.poll() is None and rx.get(0.01) is None
+    producer = threading.Thread(target=lambda: [rx.push(i) for i in range(10)])
+    producer.start()
+    producer.join(TIMEOUT_S)
+    assert not producer.is_alive(), "push blocked"
+    assert (rx.received, rx.dropped) == (10, 7)
+    assert rx.drain(max_items=2) == [7, 8] and rx.drain() == [9] and rx.drain() == []
+    later = threading.Timer(0.05, rx.push, args=(42,))
+    later.start()
+    assert rx.get(TIMEOUT_S) == 42
+    later.join()
+    for bad in (dict(capacity=0), dict(capacity=True), dict(drop="middle")):
+        with pytest.raises(ValueError):
+            Receiver(**bad)
+
+
+# ---------------------------------------------------------------- config builder
+
+
+def test_config_builder_writes_the_plain_values():
+    cfg = build_config(
+        ZenohSettings(
+            mode="peer",
+            listen=("tcp/127.0.0.1:7447",),
+            connect=("tcp/127.0.0.1:7448",),
+            extra={"transport/unicast/max_sessions": 12},
+        )
+    )
+    assert json.loads(cfg.get_json("mode")) == "peer"
+    assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
+    assert json.loads(cfg.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7448"]
+    assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(cfg.get_json("scouting/gossip/enabled")) is True
+    assert json.loads(cfg.get_json("transport/unicast/max_sessions")) == 12
+    # a peer given no listen endpoint listens nowhere (zenoh's default would be tcp/[::]:0, all interfaces)
+    quiet = build_config(ZenohSettings(mode="peer", gossip_scouting=False))
+    assert json.loads(quiet.get_json("listen/endpoints")) == []
+    assert json.loads(quiet.get_json("scouting/gossip/enabled")) is False
+    router = build_config(ZenohSettings(mode="router", listen=("tcp/[::1]:0",), multicast_scouting=True))
+    assert json.loads(router.get_json("mode")) == "router"
+    assert json.loads(router.get_json("scouting/multicast/enabled")) is True
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        (dict(mode="bogus"), "mode"),
+        (dict(listen="tcp/127.0.0.1:7447"), "listen"),
+        (dict(listen=("nonsense",)), "listen[0]"),
+        (dict(listen=("tcp/127.0.0.1",)), "listen[0]"),
+        (dict(listen=("tcp/127.0.0.1:70000",)), "listen[0]"),
+        (dict(connect=("tcp/127.0.0.1:0",)), "connect[0]"),
+        (dict(connect=("serial/ttyS0:1",)), "connect[0]"),
+        (dict(connect=(7447,)), "connect[0]"),
+        (dict(multicast_scouting="no"), "multicast_scouting"),
+        (dict(gossip_scouting=1), "gossip_scouting"),
+        (dict(mode="router"), "listen"),
+        (dict(mode="client"), "connect"),
+        (dict(mode="client", listen=("tcp/127.0.0.1:7447",), connect=("tcp/127.0.0.1:7448",)), "listen"),
+        (dict(extra={"scouting/multicast/enabled": True}), "extra.scouting/multicast/enabled"),
+        (dict(extra={"Bad Key": 1}), "extra"),
+        (dict(extra={"transport/x": float("nan")}), "extra.transport/x"),
+    ],
+)
+def test_bad_settings_refused_naming_the_field(kwargs, field):
+    with pytest.raises(ValueError) as info:
+        ZenohSettings(**kwargs)
+    assert str(info.value).startswith(f"zenoh.{field}="), str(info.value)
+
+
+def test_value_zenoh_itself_refuses_is_reported_with_its_path():
+    with pytest.raises(ValueError, match=r"^zenoh\.transport/unicast/max_sessions="):
+        build_config(ZenohSettings(extra={"transport/unicast/max_sessions": "many"}))
