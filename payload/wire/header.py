@@ -53,7 +53,9 @@ def as_buffer(data: object) -> memoryview:
     if isinstance(data, bytes | bytearray):
         return memoryview(data)
     if isinstance(data, memoryview):
-        return data.cast("B") if data.format != "B" or data.ndim != 1 else data
+        if data.format == "B" and data.ndim == 1 and data.c_contiguous:
+            return data
+        return memoryview(data.tobytes())  # any other shape or item format: its raw bytes
     raise WireError(Reason.NOT_BYTES, "payload", f"{type(data).__name__} is not bytes-like")
 
 

@@ -61,6 +61,7 @@ MAX_N_UPDATES = 2**32 - 1
 MAX_N_MISSES = 2**16 - 1
 
 TRIU_ROWS, TRIU_COLS = np.triu_indices(6)
+_STRICT_ROWS, _STRICT_COLS = np.triu_indices(6, 1)
 
 TRACK_DTYPE = np.dtype(
     [
@@ -225,10 +226,12 @@ class TrackBatch:
         P = checks.as_float_array("tracks.covariance", self.covariance, (n, 6, 6))
         d = check_variances("tracks.covariance", P)
         if n:
-            scale = np.sqrt(d[:, :, None] * d[:, None, :])
-            asym = np.abs(P - np.swapaxes(P, 1, 2)) > SYMMETRY_TOLERANCE * scale
+            upper, lower = P[:, _STRICT_ROWS, _STRICT_COLS], P[:, _STRICT_COLS, _STRICT_ROWS]
+            scale = np.sqrt(d[:, _STRICT_ROWS] * d[:, _STRICT_COLS])
+            asym = np.abs(upper - lower) > SYMMETRY_TOLERANCE * scale
             if asym.any():
-                i, r, c = checks.first_index(asym)
+                i, k = checks.first_index(asym)
+                r, c = int(_STRICT_ROWS[k]), int(_STRICT_COLS[k])
                 raise WireError(
                     Reason.ASYMMETRIC_COVARIANCE,
                     f"tracks.covariance[{i}]",

@@ -385,6 +385,14 @@ def test_bad_and_huge_counts_refused():
     refused(patch_header(det, count=wire.MAX_DETECTIONS + 1), Reason.TOO_MANY_RECORDS)
 
 
+def test_memoryview_of_any_layout_is_read_as_its_bytes():
+    data = wire.encode(make_tracks(2))
+    as_words = memoryview(data[:28] + data[28:]).cast("B").cast("I")  # 4-byte items, same bytes
+    assert_same_tracks(wire.decode(as_words), wire.decode(data))
+    strided = memoryview(bytes(b for pair in zip(data, data, strict=True) for b in pair))[::2]
+    assert_same_tracks(wire.decode(strided), wire.decode(data))
+
+
 def test_not_bytes_refused():
     for junk in (None, "GWAT", 12, [1, 2], np.zeros(4)):
         refused(junk, Reason.NOT_BYTES)

@@ -129,7 +129,7 @@ def echo_args(swarm: str, mode: str, connect: str, ident: str = "helper") -> tup
 
 def sample_messages() -> list[bytes]:
     rng = np.random.default_rng(17)
-    n = 200
+    n = 1000  # 256 kB: larger than a zenoh batch (64 kB), so it crosses fragmented
     A = rng.normal(size=(n, 6, 6))
     tracks = wire.TrackBatch(
         uav_id=2,
@@ -229,6 +229,20 @@ def test_clients_through_a_router_process(helpers):
         helper.kill()
         assert next_alive(alive)[:2] == (k["alive"], False)
     assert router.proc.poll() is None, "the router died"
+
+
+def test_bus_refuses_bad_key_expressions_and_use_when_closed():
+    bus = Bus(ZenohSettings(mode="peer", gossip_scouting=False))
+    with pytest.raises(BusError, match="not open"):
+        bus.publish("gwtest/x", b"1")
+    with bus:
+        for bad in ("gwtest//x", "gwtest/x/"):
+            with pytest.raises(BusError, match="declare_subscriber"):
+                bus.subscribe(bad)
+        with pytest.raises(ValueError, match="priority"):
+            bus.declare_publisher("gwtest/x", priority="urgent")
+    assert not bus.is_open
+    bus.close()  # idempotent
 
 
 def test_client_refuses_to_open_without_its_router():
