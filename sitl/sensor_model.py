@@ -22,8 +22,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# Maps a NED vector (north, east, down) to ENU (east, north, up); it is its own inverse.
-NED_TO_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+from payload.maths.frames import NED_TO_ENU  # (3, 3) NED -> ENU, its own inverse
+from payload.maths.measurement import enu_to_spherical, spherical_to_enu
+
+__all__ = ["NED_TO_ENU", "NO_NOISE", "PAPER_NOISE", "Detections", "SensorModel", "SensorNoise", "add_noise",
+           "enu_to_sensor_spherical", "ground_position", "look_at_rotation", "rotation_body_to_ned", "scan",
+           "sensor_spherical_to_enu", "sensor_to_enu_rotation", "wrap_angle"]
 
 
 @dataclass(frozen=True)
@@ -105,20 +109,16 @@ def enu_to_sensor_spherical(target_enu: np.ndarray, sensor_pos_enu: np.ndarray,
     if tgt.shape[-1] != 3:
         raise ValueError(f"target_enu shape={tgt.shape}: must be (n, 3)")
     d_enu = tgt - np.asarray(sensor_pos_enu, dtype=float)
-    d_s = d_enu @ _sensor_rotation(sensor_to_enu)  # rows: C^T d
-    rng = np.linalg.norm(d_s, axis=1)
-    az = np.arctan2(d_s[:, 1], d_s[:, 0])
-    el = np.arctan2(-d_s[:, 2], np.hypot(d_s[:, 0], d_s[:, 1]))
-    return rng, az, el
+    return enu_to_spherical(d_enu, _sensor_rotation(sensor_to_enu))  # payload's inverse of eq. 5
 
 
 def sensor_spherical_to_enu(range_m: np.ndarray, azimuth_rad: np.ndarray, elevation_rad: np.ndarray,
                             sensor_pos_enu: np.ndarray,
                             sensor_to_enu: np.ndarray | None = None) -> np.ndarray:
     """Inverse of :func:`enu_to_sensor_spherical`: target positions (n, 3) ENU."""
-    r, az, el = (np.asarray(x, dtype=float) for x in (range_m, azimuth_rad, elevation_rad))
-    d_s = np.column_stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), -r * np.sin(el)])
-    return np.asarray(sensor_pos_enu, dtype=float) + d_s @ _sensor_rotation(sensor_to_enu).T
+    off = spherical_to_enu(np.atleast_1d(range_m), np.atleast_1d(azimuth_rad), np.atleast_1d(elevation_rad),
+                           _sensor_rotation(sensor_to_enu))
+    return np.asarray(sensor_pos_enu, dtype=float) + off
 
 
 def ground_position(range_m: np.ndarray, azimuth_rad: np.ndarray, elevation_rad: np.ndarray,
