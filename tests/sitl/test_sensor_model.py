@@ -200,6 +200,7 @@ def test_paper_series_noise_and_seeding():
     for k, (c, s) in enumerate(zip(clean, noisy, strict=True)):
         sig = PAPER_NOISE[k].as_array()
         err = s.stacked() - c.stacked()
+        err[:, 1] = np.angle(np.exp(1j * err[:, 1]))  # azimuth wraps at +-pi
         assert np.allclose(err.std(axis=0) / sig, 1.0, atol=0.15)  # 601 samples
         assert s.noise == PAPER_NOISE[k]
     assert np.array_equal(noisy[0].range_m, again[0].range_m)
