@@ -1,0 +1,296 @@
+"""Data association of tracks and measurements on the ground plane: gating and global nearest neighbour.
+
+Three stages, each vectorised over all tracks and measurements (no Python loop over tracks):
+
+1. **Coarse spatial pre-gate** (:func:`candidate_pairs`). ``d^2 = nu^T S^-1 nu >= |nu|^2 / lambda_max(S)``
+   and ``lambda_max(S) <= lambda_max(H P H^T) + lambda_max(R)``, so a pair farther apart than
+   ``sqrt(gamma (lambda_max(HPH^T)_i + lambda_max(R)_j))`` cannot pass the gate: a k-d tree
+   (``scipy.spatial.cKDTree``) over the measurements finds the pairs within a bounding radius, a cheap
+   Euclidean test drops most of the rest, and only the survivors get a Mahalanobis distance. Small
+   problems skip the tree and test all n x k pairs at once.
+2. **Chi-square gate** (:func:`gate`): ``d^2 = nu^T S^-1 nu <= gamma`` with ``S = H P H^T + R`` and
+   ``gamma`` the chi-square quantile of 2 degrees of freedom (:func:`gate_threshold`;
+   Bar-Shalom, Li, Kirubarajan 2001, Sec. 5.4.3; Blackman & Popoli 1999, Sec. 6.3).
+3. **Assignment** (:func:`assign`): global nearest neighbour, i.e. the assignment of at most one
+   measurement per track and one track per measurement minimising the summed cost, where a track left
+   unassigned costs ``miss_cost`` (the gate by default, so every gated pair is worth taking on its own).
+   The gated pairs form a sparse bipartite graph; it is split into connected components
+   (``scipy.sparse.csgraph.connected_components``): a component with one track or one measurement is
+   solved by a vectorised minimum, the others by ``scipy.optimize.linear_sum_assignment`` on their own
+   small dense matrix augmented with one "missed" column per track (Blackman & Popoli 1999, Sec. 6.5).
+
+Pure array code: no I/O, no clock.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+__all__ = [
+    "Assignment",
+    "Association",
+    "GatedPairs",
+    "assign",
+    "associate",
+    "candidate_pairs",
+    "gate",
+    "gate_threshold",
+    "lambda_max_2x2",
+    "mahalanobis2_2x2",
+    "position_covariances",
+]
+
+POSITION_INDEX = (0, 3)  # x, y in the state [x, vx, ax, y, vy, ay]
+DENSE_PAIR_LIMIT = 20_000  # below n * k pairs, test all pairs without a k-d tree
+
+
+def gate_threshold(probability: float = 0.997, dof: int = 2) -> float:
+    """The chi-square quantile gamma with P(chi2_dof <= gamma) = probability (the gate of d^2).
+
+    For 2 degrees of freedom it is ``-2 ln(1 - probability)`` (11.62 at 0.997).
+    """
+    if not (isinstance(probability, float | int) and 0.0 < probability < 1.0):
+        raise ValueError(f"probability={probability!r}: must be a number in (0, 1)")
+    if isinstance(dof, bool) or not isinstance(dof, int) or dof < 1:
+        raise ValueError(f"dof={dof!r}: must be an integer >= 1")
+    if dof == 2:
+        return float(-2.0 * np.log1p(-probability))
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(probability, dof))
+
+
+def position_covariances(P: np.ndarray) -> np.ndarray:
+    """``H P H^T`` for H of eq. 4: the (n, 2, 2) position block of (n, 6, 6) covariances."""
+    i, j = POSITION_INDEX
+    out = np.empty(P.shape[:-2] + (2, 2))
+    out[..., 0, 0] = P[..., i, i]
+    out[..., 0, 1] = P[..., i, j]
+    out[..., 1, 0] = P[..., j, i]
+    out[..., 1, 1] = P[..., j, j]
+    return out
+
+
+def lambda_max_2x2(S: np.ndarray) -> np.ndarray:
+    """Largest eigenvalue of symmetric (..., 2, 2) matrices: ``(a + c)/2 + sqrt(((a - c)/2)^2 + b^2)``."""
+    a, b, c = S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]
+    return 0.5 * (a + c) + np.sqrt(0.25 * (a - c) ** 2 + b * b)
+
+
+def mahalanobis2_2x2(v: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """``v^T S^-1 v`` for (..., 2) vectors and symmetric positive definite (..., 2, 2) matrices, closed form.
+
+    ``(s11 v0^2 - 2 s01 v0 v1 + s00 v1^2) / det S``; the callers guarantee ``S`` positive definite
+    (a sum of a track's predicted position covariance and a validated measurement covariance).
+    """
+    a, b, c = S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]
+    v0, v1 = v[..., 0], v[..., 1]
+    return (c * v0 * v0 - 2.0 * b * v0 * v1 + a * v1 * v1) / (a * c - b * b)
+
+
+def candidate_pairs(
+    track_pos: np.ndarray, track_radius: np.ndarray, meas_pos: np.ndarray, meas_radius: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (track i, measurement j) with ``|p_i - z_j| <= sqrt(r_i^2 + s_j^2)``, the coarse pre-gate.
+
+    Args:
+        track_pos: (n, 2) positions. track_radius: (n,) radii r_i >= 0.
+        meas_pos: (k, 2) positions. meas_radius: (k,) radii s_j >= 0.
+
+    Returns:
+        ``(track_idx, meas_idx)``, (p,) int64 each, sorted by track then measurement.
+    """
+    n, k = track_pos.shape[0], meas_pos.shape[0]
+    if n == 0 or k == 0:
+        return np.empty(0, np.int64), np.empty(0, np.int64)
+    if n * k <= DENSE_PAIR_LIMIT:
+        d2 = np.sum((track_pos[:, None, :] - meas_pos[None, :, :]) ** 2, axis=-1)
+        ti, mj = np.nonzero(d2 <= track_radius[:, None] ** 2 + meas_radius[None, :] ** 2)
+        return ti.astype(np.int64), mj.astype(np.int64)
+    # Bounding ball per track: sqrt(r^2 + s^2) <= sqrt(r^2 + s_max^2); then the exact per-pair test.
+    tree = cKDTree(meas_pos)
+    s_max2 = float(np.max(meas_radius)) ** 2
+    lists = tree.query_ball_point(track_pos, np.sqrt(track_radius**2 + s_max2), return_sorted=False)
+    counts = np.fromiter((len(a) for a in lists), dtype=np.int64, count=n)
+    total = int(counts.sum())
+    mj = np.fromiter(itertools.chain.from_iterable(lists), dtype=np.int64, count=total)
+    ti = np.repeat(np.arange(n, dtype=np.int64), counts)
+    d2 = np.sum((track_pos[ti] - meas_pos[mj]) ** 2, axis=-1)
+    keep = d2 <= track_radius[ti] ** 2 + meas_radius[mj] ** 2
+    ti, mj = ti[keep], mj[keep]
+    order = np.lexsort((mj, ti))
+    return ti[order], mj[order]
+
+
+@dataclass(frozen=True)
+class GatedPairs:
+    """The (p,) pairs that pass the chi-square gate, with their squared Mahalanobis distance ``d2``."""
+
+    track_idx: np.ndarray
+    meas_idx: np.ndarray
+    d2: np.ndarray
+
+
+def gate(
+    track_pos: np.ndarray,
+    track_cov: np.ndarray,
+    meas_pos: np.ndarray,
+    meas_cov: np.ndarray,
+    threshold: float,
+) -> GatedPairs:
+    """All pairs with ``d^2 = nu^T (C_i + R_j)^-1 nu <= threshold``, ``nu = z_j - p_i`` (stages 1-2).
+
+    Args:
+        track_pos: (n, 2) predicted positions ``H x^-``.
+        track_cov: (n, 2, 2) their covariances ``H P^- H^T``.
+        meas_pos: (k, 2) measured positions z.
+        meas_cov: (k, 2, 2) measurement covariances R (positive definite).
+        threshold: the gate gamma on d^2 (:func:`gate_threshold`).
+    """
+    r = np.sqrt(threshold * lambda_max_2x2(track_cov))
+    s = np.sqrt(threshold * lambda_max_2x2(meas_cov))
+    ti, mj = candidate_pairs(track_pos, r, meas_pos, s)
+    if ti.size == 0:
+        return GatedPairs(ti, mj, np.empty(0))
+    d2 = mahalanobis2_2x2(meas_pos[mj] - track_pos[ti], track_cov[ti] + meas_cov[mj])
+    keep = d2 <= threshold
+    return GatedPairs(ti[keep], mj[keep], d2[keep])
+
+
+@dataclass(frozen=True)
+class Assignment:
+    """Result of :func:`assign`: matched ``(track_idx, meas_idx)`` pairs (sorted by track) with their cost,
+    and the unmatched tracks and measurements (sorted)."""
+
+    track_idx: np.ndarray
+    meas_idx: np.ndarray
+    cost: np.ndarray
+    unmatched_tracks: np.ndarray
+    unmatched_measurements: np.ndarray
+
+
+def assign(
+    n_tracks: int,
+    n_meas: int,
+    track_idx: np.ndarray,
+    meas_idx: np.ndarray,
+    cost: np.ndarray,
+    miss_cost: float,
+) -> Assignment:
+    """Global nearest neighbour on a sparse set of allowed pairs (module doc, stage 3).
+
+    Minimises ``sum(cost of matched pairs) + miss_cost * (number of unmatched tracks)`` with at most
+    one measurement per track and one track per measurement; only the listed pairs may match, and a
+    pair costing ``miss_cost`` or more is never taken.
+
+    Args:
+        n_tracks, n_meas: the sizes of the two sides.
+        track_idx, meas_idx: (p,) the allowed pairs (no duplicates).
+        cost: (p,) finite costs of the pairs.
+        miss_cost: cost of leaving a track unassigned.
+    """
+    track_idx = np.asarray(track_idx, dtype=np.int64)
+    meas_idx = np.asarray(meas_idx, dtype=np.int64)
+    cost = np.asarray(cost, dtype=float)
+    keep = cost < miss_cost
+    ti, mj, c = track_idx[keep], meas_idx[keep], cost[keep]
+    if ti.size == 0:
+        return _assignment(n_tracks, n_meas, ti, mj, c)
+
+    # Connected components of the bipartite graph: tracks are nodes 0..n-1, measurements n..n+k-1.
+    nodes = n_tracks + n_meas
+    graph = coo_matrix((np.ones(ti.size), (ti, mj + n_tracks)), shape=(nodes, nodes))
+    _, label = connected_components(graph, directed=False)
+    comp = label[ti]
+    n_t = np.bincount(label[:n_tracks][np.bincount(ti, minlength=n_tracks) > 0], minlength=label.max() + 1)
+    n_m = np.bincount(label[n_tracks:][np.bincount(mj, minlength=n_meas) > 0], minlength=label.max() + 1)
+
+    # Stars (one track or one measurement): the cheapest pair of the component.
+    star = (n_t[comp] == 1) | (n_m[comp] == 1)
+    order = np.lexsort((c, comp))
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = comp[order][1:] != comp[order][:-1]
+    pick = order[first & star[order]]
+    out_t, out_m, out_c = [ti[pick]], [mj[pick]], [c[pick]]
+
+    # General components: an assignment problem each, with a "missed" column per track.
+    general = order[~star[order]]  # sorted by component
+    if general.size:
+        g_comp = comp[general]
+        bounds = np.flatnonzero(np.r_[True, g_comp[1:] != g_comp[:-1], True])
+        for a, b in itertools.pairwise(bounds):
+            sel = general[a:b]
+            rows, r_inv = np.unique(ti[sel], return_inverse=True)
+            cols, c_inv = np.unique(mj[sel], return_inverse=True)
+            nr, nc = rows.size, cols.size
+            M = np.full((nr, nc + nr), np.inf)
+            M[r_inv, c_inv] = c[sel]
+            M[np.arange(nr), nc + np.arange(nr)] = miss_cost
+            rr, cc = linear_sum_assignment(M)
+            real = cc < nc
+            rr, cc = rr[real], cc[real]
+            out_t.append(rows[rr])
+            out_m.append(cols[cc])
+            out_c.append(M[rr, cc])
+    ti_m, mj_m, c_m = np.concatenate(out_t), np.concatenate(out_m), np.concatenate(out_c)
+    return _assignment(n_tracks, n_meas, ti_m, mj_m, c_m)
+
+
+def _assignment(n_tracks: int, n_meas: int, ti: np.ndarray, mj: np.ndarray, c: np.ndarray) -> Assignment:
+    order = np.argsort(ti, kind="stable")
+    ti, mj, c = ti[order], mj[order], c[order]
+    t_free = np.ones(n_tracks, dtype=bool)
+    t_free[ti] = False
+    m_free = np.ones(n_meas, dtype=bool)
+    m_free[mj] = False
+    return Assignment(ti, mj, c, np.flatnonzero(t_free), np.flatnonzero(m_free))
+
+
+@dataclass(frozen=True)
+class Association:
+    """Result of :func:`associate`.
+
+    ``track_idx``, ``meas_idx``, ``d2``: (p,) matched pairs (sorted by track) and their squared
+    Mahalanobis distance; ``unmatched_tracks``, ``unmatched_measurements``: sorted indices;
+    ``meas_min_d2``: (k,) for each measurement the smallest d^2 to any track whose gate it is in
+    (``inf`` when in none), which the tracker uses to keep measurements of tracked targets from
+    starting new tracks.
+    """
+
+    track_idx: np.ndarray
+    meas_idx: np.ndarray
+    d2: np.ndarray
+    unmatched_tracks: np.ndarray
+    unmatched_measurements: np.ndarray
+    meas_min_d2: np.ndarray
+
+
+def associate(
+    track_pos: np.ndarray,
+    track_cov: np.ndarray,
+    meas_pos: np.ndarray,
+    meas_cov: np.ndarray,
+    threshold: float,
+) -> Association:
+    """Gate (chi-square on d^2) then assign (GNN, cost d^2, a missed track costing the gate).
+
+    Args:
+        track_pos: (n, 2) predicted positions. track_cov: (n, 2, 2) their covariances H P^- H^T.
+        meas_pos: (k, 2) measured positions. meas_cov: (k, 2, 2) their covariances R.
+        threshold: gate gamma on d^2 (:func:`gate_threshold`).
+    """
+    n, k = track_pos.shape[0], meas_pos.shape[0]
+    g = gate(track_pos, track_cov, meas_pos, meas_cov, threshold)
+    a = assign(n, k, g.track_idx, g.meas_idx, g.d2, miss_cost=threshold)
+    meas_min_d2 = np.full(k, np.inf)
+    np.minimum.at(meas_min_d2, g.meas_idx, g.d2)
+    return Association(
+        a.track_idx, a.meas_idx, a.cost, a.unmatched_tracks, a.unmatched_measurements, meas_min_d2
+    )
