@@ -8,8 +8,10 @@ state ``[x, vx, ax, y, vy, ay]``) and ``m`` measured quantities (``m = 2``: grou
 - ``F``, ``Q``: (d, d) shared by all tracks or (n, d, d) one per track, ``H``: (m, d).
 
 The functions are pure (inputs are never modified) and loop over no track in Python: the
-work is numpy ``matmul`` over the batch. Linear systems in ``S`` are solved through its
-Cholesky factor (forward and back substitution over the ``m`` rows), never by inverting it.
+work is numpy ``matmul`` over the batch. Covariances are taken to be symmetric (every ``P``
+this module returns is exactly symmetric); the products use that. Linear systems in ``S`` are
+solved through its Cholesky factor (forward and back substitution over the ``m`` rows), never
+by inverting it.
 
 The covariance update is Joseph's form ``(I - K H) P (I - K H)^T + K R K^T``, symmetrised,
 which stays symmetric positive definite where eq. 9's ``(I - K H) P`` drifts (Bucy & Joseph,
@@ -63,10 +65,11 @@ def kalman_predict(
     F = _check_matrix_stack("F", F, n, (d, d))
     Q = _check_matrix_stack("Q", Q, n, (d, d))
     if F.ndim == 2:
-        # One GEMM each over the whole stack: (P F^T) row-stacked, then F (P F^T) as its transpose.
+        # One GEMM each over the whole stack: P F^T row-stacked; its transpose is F P (P symmetric),
+        # and (F P) F^T is a second GEMM.
         x_pred = x @ F.T
         PFt = (P.reshape(n * d, d) @ F.T).reshape(n, d, d)
-        P_pred = (np.swapaxes(PFt, -1, -2).reshape(n * d, d) @ F.T).reshape(n, d, d)  # (F P F^T)^T
+        P_pred = (np.swapaxes(PFt, -1, -2).reshape(n * d, d) @ F.T).reshape(n, d, d)
     else:
         x_pred = np.matmul(F, x[:, :, None])[:, :, 0]
         PFt = P @ np.swapaxes(F, -1, -2)
