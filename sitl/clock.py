@@ -62,22 +62,29 @@ class SimClock:
     def time_boot_ms(self, t_s: float | None = None) -> int:
         """``time_boot_ms`` (uint32, wraps at 2**32) at sim time ``t_s`` (default now)."""
         t = self.now_s() if t_s is None else t_s
-        return int(t * 1e3) & 0xFFFFFFFF
+        # truncated, as ArduPilot's millis(); the 1e-6 absorbs the float error of k / 1000
+        return int(math.floor(t * 1e3 + 1e-6)) & 0xFFFFFFFF
 
     def time_usec(self, t_s: float | None = None) -> int:
-        """Microseconds since boot at ``t_s`` (default now)."""
+        """Microseconds since boot at ``t_s`` (default now), to the nearest microsecond."""
         t = self.now_s() if t_s is None else t_s
-        return int(t * 1e6)
+        return int(round(t * 1e6))
 
     def time_ns(self, t_s: float | None = None) -> int:
         """Nanoseconds since boot at ``t_s`` (default now), the TIMESYNC time base."""
         t = self.now_s() if t_s is None else t_s
-        return int(t * 1e9)
+        return int(round(t * 1e9))
 
     def unix_usec(self, t_s: float | None = None) -> int:
         """UNIX epoch microseconds at ``t_s`` (default now), SYSTEM_TIME ``time_unix_usec``."""
         t = self.now_s() if t_s is None else t_s
         return int(round((self.unix_at_boot_s + t) * 1e6))
+
+    @staticmethod
+    def quantise_ms(t_s: float) -> float:
+        """``t_s`` truncated to a whole millisecond, the resolution of ``time_boot_ms``: a state
+        computed at this time is exactly the state at the time it is stamped with."""
+        return math.floor(t_s * 1e3 + 1e-6) / 1e3
 
     def wall_s_until(self, t_s: float) -> float:
         """Wall seconds until sim time ``t_s`` arrives (0 if past; ``inf`` on a manual clock)."""

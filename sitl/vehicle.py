@@ -207,6 +207,7 @@ class Vehicle:
             return list(self._links)
 
     def _update_state(self, t_s: float) -> VehicleState:
+        t_s = self.clock.quantise_ms(t_s)
         pose = self.flight.pose(t_s)
         lat, lon, alt = self.config.origin.enu_to_geodetic(pose.pos_enu)
         g = self.gimbal.update(pose)
