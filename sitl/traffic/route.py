@@ -99,7 +99,10 @@ class PathBuilder:
             raise ValueError(f"length_m={length_m!r}: a straight must not be negative")
         if length_m <= 1e-9:
             return self
-        self._segs.append((self._s, self._p.copy(), self._h, 0.0, kind))
+        last = self._segs[-1] if self._segs else None
+        if last is None or last[3] != 0.0 or last[2] != self._h or last[4] != kind:
+            self._segs.append((self._s, self._p.copy(), self._h, 0.0, kind))
+        # else: the previous straight simply goes on (same heading)
         self._p = self._p + length_m * np.array([math.cos(self._h), math.sin(self._h)])
         self._s += length_m
         return self
@@ -249,8 +252,12 @@ def speed_profile(path: Path, cruise_mps: float | np.ndarray, duration_s: float,
     for its dwell and comes to rest at the path's end, where it stays.
     """
     L = path.length_m
-    grid = np.concatenate([np.arange(0.0, L, ds_m), [L], [st.s_m for st in stops]])
-    grid = np.unique(np.clip(grid, 0.0, L))
+    grid = np.concatenate([np.arange(0.0, L, ds_m), [L]])
+    # knots at every segment start (curvature changes) and stop point, so the limits hold exactly
+    knots = np.concatenate([path.s0[1:-1], np.clip([st.s_m for st in stops], 0.0, L)])
+    if knots.size:
+        grid = np.insert(grid, np.searchsorted(grid, knots), knots)
+        grid = grid[np.concatenate([[True], np.diff(grid) > 1e-9])]
     cruise = np.atleast_1d(np.asarray(cruise_mps, dtype=float))
     if s_cruise_breaks is None:
         vmax = np.full(grid.shape, cruise[0])
@@ -348,13 +355,21 @@ def lateral_offset(t_s: np.ndarray, changes: Sequence[LaneChange], base_m: float
     d = np.full(t.shape, float(base_m))
     d1 = np.zeros(t.shape)
     d2 = np.zeros(t.shape)
+    ordered = np.all(np.diff(t) >= 0) if t.ndim == 1 else False
     for lc in changes:
         T = lc.duration_s
-        tau = np.clip((t - lc.t_start_s) / T, 0.0, 1.0)
-        inside = (t > lc.t_start_s) & (t < lc.t_end_s)
-        d += lc.offset_m * (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
-        d1 += np.where(inside, lc.offset_m / T * (30 * tau**2 - 60 * tau**3 + 30 * tau**4), 0.0)
-        d2 += np.where(inside, lc.offset_m / T**2 * (60 * tau - 180 * tau**2 + 120 * tau**3), 0.0)
+        if ordered:  # only the samples inside the change need the polynomial
+            i0, i1 = np.searchsorted(t, [lc.t_start_s, lc.t_end_s], side="right")
+            d[i1:] += lc.offset_m
+            sl = slice(i0, i1)
+        else:
+            sl = slice(None)
+        ts = t[sl]
+        tau = np.clip((ts - lc.t_start_s) / T, 0.0, 1.0)
+        inside = (ts > lc.t_start_s) & (ts < lc.t_end_s)
+        d[sl] += lc.offset_m * (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
+        d1[sl] += np.where(inside, lc.offset_m / T * (30 * tau**2 - 60 * tau**3 + 30 * tau**4), 0.0)
+        d2[sl] += np.where(inside, lc.offset_m / T**2 * (60 * tau - 180 * tau**2 + 120 * tau**3), 0.0)
     return d, d1, d2
 
 

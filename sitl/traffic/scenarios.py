@@ -342,7 +342,7 @@ def town(seed: int = 0, n_vehicles: int = 50, duration_s: float = 600.0, dt_s: f
     child = ss.spawn(n_vehicles + 1)
     fine = TOWN_FINE_DT_S if abs(dt_s / TOWN_FINE_DT_S - round(dt_s / TOWN_FINE_DT_S)) < 1e-9 else FINE_DT_S
     trajs = [normal_drive(np.random.default_rng(child[k]), duration_s, max_speed_mps, dt_s, network=net,
-                          vehicle_id=f"car{k:04d}", fine_dt_s=fine, ds_m=1.0) for k in range(n_vehicles)]
+                          vehicle_id=f"car{k:04d}", fine_dt_s=fine, ds_m=2.0) for k in range(n_vehicles)]
     if include_weaver and weaver_start_s < duration_s:
         wdur = min(65.0, duration_s - weaver_start_s)
         wdur = math.floor(wdur / dt_s) * dt_s
