@@ -27,6 +27,7 @@ import selectors
 import socket
 import threading
 import time
+from collections import deque
 from typing import Protocol
 
 import numpy as np
@@ -93,7 +94,7 @@ class Vehicle:
             "commands": 0,
             "tcp_clients": 0,
         }
-        self.commands_log: list[tuple[float, int, int]] = []  # (t_s, command, result)
+        self.commands_log: deque[tuple[float, int, int]] = deque(maxlen=1000)  # (t_s, command, result)
         self._lock = threading.Lock()
         self._state: VehicleState | None = None
         self._links: list[Link] = []
@@ -178,6 +179,11 @@ class Vehicle:
         if self._sel is not None:
             self._sel.close()
             self._sel = None
+
+    @property
+    def running(self) -> bool:
+        """True while the loop thread runs."""
+        return self._thread is not None and self._thread.is_alive()
 
     @property
     def addresses(self) -> list[str]:

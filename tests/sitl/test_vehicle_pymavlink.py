@@ -393,7 +393,7 @@ def test_malformed_bytes_are_counted_and_ignored(ardupilot):
     reply = wait_msg(conn, "PARAM_VALUE", lambda m: m.param_id == "SYSID_THISMAV")
     assert reply.param_value == v.sysid
     assert v.stats["frames_malformed"] >= 2 and v.stats["handler_errors"] == 0
-    assert v._thread.is_alive()
+    assert v.running
 
 
 def test_messages_for_another_system_are_ignored(ardupilot):
@@ -459,7 +459,7 @@ def test_stop_joins_the_thread_and_frees_the_port():
     port = v.tcp_port
     assert v.ready.is_set()
     v.stop()
-    assert not v._thread.is_alive()
+    assert not v.running
     with socket.socket() as s:
         assert s.connect_ex(("127.0.0.1", port)) != 0
     again = make_vehicle(tcp_port=port).start()  # the port can be bound again
