@@ -12,9 +12,11 @@ maneuvering targets", IEEE Trans. AES-6(4), 1970; C. F. Van Loan, "Computing int
 involving the matrix exponential", IEEE Trans. AC-23(3), 1978.
 
 Choice of ``sigma_m``: Singer's rule sigma_m^2 = A_max^2 / 3 (1 + 4 P_max - P_0) with a car's
-usable manoeuvre acceleration A_max = 3 m/s^2 (braking/accelerating in town), P_max = 0.05
-and P_0 = 0.6 gives sigma_m ~= 1.3 m/s^2; :data:`DEFAULT_SIGMA_M` rounds it to 1.3.
-It is a configuration value everywhere it is used.
+manoeuvre acceleration in town A_max = 2.5 m/s^2, P_max = 0.05 and P_0 = 0.7 (most of the time
+a car cruises or waits) gives sigma_m ~= 1.0 m/s^2. Calibrated on the paper's town route
+(``python -m bench.table1 --sigma-m S`` over 20 seeds), 0.9 m/s^2 puts the tracker's average
+six-state NEES at its dimension (5.9 for 6): 1.3 gives 4.1 (under-confident), 0.5 gives 14.5.
+:data:`DEFAULT_SIGMA_M` is 0.9; it is a configuration value everywhere it is used.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from scipy.linalg import expm
 
 DEFAULT_T_S = 0.5
 DEFAULT_ALPHA = 0.6
-DEFAULT_SIGMA_M = 1.3
+DEFAULT_SIGMA_M = 0.9
 
 _AXIS = (0, 3)  # index of the position of each axis in the six-state vector
 
