@@ -1,0 +1,323 @@
+"""The nine driving modes (paper Section 4, eq. 33-34; ERRATA points 1, 2, 3, 9, 10).
+
+Modes (ERRATA point 1): 0 stopping, 1 left turn, 2 left lane change, 3 widening gap, 4 accelerating
+ahead, 5 decelerating ahead, 6 closing gap, 7 right lane change, 8 right turn.
+
+Two methods, chosen by the profile (groundlink.profile):
+
+``paper`` -- per moving window of the cubic fit (groundlink.maths.approximation), on its virtual
+samples: u = min |v| (eq. 33), theta = |v| k (eq. 34, the yaw rate), a_f = (v . a) / |v| (ERRATA 3).
+Decision order (ERRATA 9): u < u_stop -> 0; else if max|theta| > theta_max: a sign change of theta
+(max theta * min theta < 0) is a lane change, 2 if theta(0) > 0 else 7; otherwise a turn, 1 if
+max theta > 0 else 8 (ERRATA 2); else a sign change of a_f is 6 if a_f(0) > 0 else 3, and no sign
+change is 4 if a_f(0) > 0 else 5. The mode of a window is the mode of its last sample.
+
+``significance`` -- the project's default (ERRATA 10), per sample k from trailing windows of the
+smoothed track (states and covariances when given; otherwise derivatives of the cubic fit and the
+profile's fallback standard deviations). In order:
+
+- 0 when the least speed of the last ``stop.window_samples`` samples is below
+  ``max(stop.speed_mps, min(stop.sigma * speed std, stop.max_speed_mps))`` (a standstill's estimated
+  speed is noise of about the speed std; an uncertain start of track is not a stop above max_speed_mps);
+- 1 / 8 when the heading change over the last ``turn.window_samples`` samples exceeds both
+  ``turn.heading_change_deg`` and ``turn.sigma`` times its std, above ``turn.min_speed_mps``;
+- 2 / 7 while a lane change is under way: the lateral displacement of groundlink.maths.lateral over
+  ``lane_change.window_samples`` is beyond ``min_offset_m`` and ``z_on`` standard deviations to enter,
+  ``z_off`` to stay (hysteresis), one peak per ``peak_radius_samples``, side lobes refused
+  (``sidelobe_ratio``, see :func:`lane_change_runs`), with no turn in the window, no bend
+  (``max_heading_change_deg``) and speed above
+  ``min_speed_mps``;
+- else forward modes from the *significant* forward acceleration over ``forward.window_samples``
+  (|a_f| > max(deadband, sigma * std)): + then - is 6, - then + is 3, only + or none is 4
+  ("ahead": the paper has no steady mode), only - is 5.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from groundlink.maths.approximation import WindowFit, window_fit
+from groundlink.maths.lateral import lateral_displacement
+
+STOPPING, LEFT_TURN, LEFT_LANE_CHANGE, WIDENING_GAP = 0, 1, 2, 3
+ACCELERATING, DECELERATING, CLOSING_GAP, RIGHT_LANE_CHANGE, RIGHT_TURN = 4, 5, 6, 7, 8
+UNDEFINED = -1
+MODE_NAMES = {
+    0: "stopping",
+    1: "left turn",
+    2: "left lane change",
+    3: "widening gap",
+    4: "accelerating ahead",
+    5: "decelerating ahead",
+    6: "closing gap",
+    7: "right lane change",
+    8: "right turn",
+}
+_EPS = 1e-9
+
+
+def driving_quantities(vel: np.ndarray, acc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Speed, yaw rate and forward acceleration (eq. 33-34, ERRATA point 3).
+
+    Args:
+        vel: (..., 2) velocity; acc: (..., 2) acceleration (ENU).
+    Returns:
+        speed (...) ``|v|``; theta (...) ``|v| k = (vx ay - vy ax) / |v|^2`` rad/s (positive left);
+        a_f (...) ``(vx ax + vy ay) / |v|``; theta and a_f are 0 where |v| < 1e-9.
+    """
+    speed = np.hypot(vel[..., 0], vel[..., 1])
+    ok = speed > _EPS
+    safe = np.where(ok, speed, 1.0)
+    theta = np.where(ok, (vel[..., 0] * acc[..., 1] - vel[..., 1] * acc[..., 0]) / safe**2, 0.0)
+    a_f = np.where(ok, (vel[..., 0] * acc[..., 0] + vel[..., 1] * acc[..., 1]) / safe, 0.0)
+    return speed, theta, a_f
+
+
+def classify_windows_paper(
+    fit: WindowFit, stop_speed_mps: float = 1.0, yaw_rate_radps: float = 0.8, deadband_mps2: float = 0.0
+) -> np.ndarray:
+    """The paper's decision (ERRATA point 9) for every window of a fit.
+
+    Args:
+        fit: a :class:`WindowFit` with virtual samples of shape (..., W, M).
+        stop_speed_mps: u below this is stopping (paper: 1 m/s).
+        yaw_rate_radps: max|theta| above this is lateral (paper: 0.8 rad/s).
+        deadband_mps2: |a_f| at or below this counts as 0 in the sign tests (paper: 0).
+    Returns:
+        (..., W) int8 modes 0-8.
+    """
+    speed, theta, a_f = driving_quantities(fit.vel, fit.acc)
+    u = speed.min(axis=-1)
+    th_max, th_min = theta.max(axis=-1), theta.min(axis=-1)
+    lateral = np.abs(theta).max(axis=-1) > yaw_rate_radps
+    th_change = th_max * th_min < 0.0
+    af = np.where(np.abs(a_f) <= deadband_mps2, 0.0, a_f)
+    af_change = af.max(axis=-1) * af.min(axis=-1) < 0.0
+    th0, af0 = theta[..., 0], af[..., 0]
+    forward = np.where(af_change, np.where(af0 > 0, CLOSING_GAP, WIDENING_GAP),
+                       np.where(af0 > 0, ACCELERATING, DECELERATING))
+    lat = np.where(th_change, np.where(th0 > 0, LEFT_LANE_CHANGE, RIGHT_LANE_CHANGE),
+                   np.where(th_max > 0, LEFT_TURN, RIGHT_TURN))
+    modes = np.where(u < stop_speed_mps, STOPPING, np.where(lateral, lat, forward))
+    return modes.astype(np.int8)
+
+
+def classify(
+    t_s: np.ndarray,
+    xy: np.ndarray,
+    profile,
+    states: np.ndarray | None = None,
+    covs: np.ndarray | None = None,
+) -> np.ndarray:
+    """Per-sample driving modes of one track.
+
+    Args:
+        t_s: (K,) strictly increasing times, s.
+        xy: (K, 2) position estimates (smoothed), ENU m.
+        profile: a groundlink.profile.Profile (its ``method`` picks the classifier).
+        states: optional (K, 6) smoothed states ``[x, vx, ax, y, vy, ay]`` (significance method only).
+        covs: optional (K, 6, 6) their covariances (significance method only).
+    Returns:
+        (K,) int8 modes 0-8; the paper method leaves the first N - 1 samples UNDEFINED (-1),
+        since its first window ends at sample N - 1.
+    """
+    t = np.asarray(t_s, float)
+    p = np.asarray(xy, float)
+    if t.ndim != 1 or p.shape != (t.shape[0], 2):
+        raise ValueError(f"t_s {t.shape} and xy {p.shape}: expected (K,) and (K, 2)")
+    K = t.shape[0]
+    if profile.method == "paper":
+        out = np.full(K, UNDEFINED, dtype=np.int8)
+        N = profile.window.samples
+        if K >= N:
+            fit = window_fit(t, p, window=N, virtual_factor=profile.window.virtual_factor)
+            out[N - 1 :] = classify_windows_paper(
+                fit, profile.stop.speed_mps, profile.turn.yaw_rate_radps, profile.forward.deadband_mps2
+            )
+        return out
+    if profile.method == "significance":
+        return _classify_significance(t, p, profile, states, covs)
+    raise ValueError(f"profile.method={profile.method!r}: not a known classifier")
+
+
+# --------------------------------------------------------------------------- significance method
+
+
+def sample_kinematics(
+    t_s: np.ndarray, xy: np.ndarray, window: int = 4, virtual_factor: int = 5
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-sample velocity and acceleration (K, 2) from the cubic window fit (eq. 31-32).
+
+    Sample k takes the window in which it is the second sample (an interior point, less noisy than an
+    end point); the first sample takes the first window, the last samples the last window.
+    """
+    K = t_s.shape[0]
+    if window > K:
+        v = np.zeros((K, 2))
+        if K >= 2:
+            v[:] = (xy[-1] - xy[0]) / (t_s[-1] - t_s[0])
+        return v, np.zeros((K, 2))
+    fit = window_fit(t_s, xy, window=window, virtual_factor=virtual_factor)
+    W = fit.n_windows
+    vel = np.empty((K, 2))
+    acc = np.empty((K, 2))
+    k = np.arange(K)
+    w = np.clip(k - 1, 0, W - 1)
+    j = np.clip(k - w, 0, window - 1) * virtual_factor  # the virtual sample on sample k
+    vel[:] = fit.vel[w, j]
+    acc[:] = fit.acc[w, j]
+    return vel, acc
+
+
+def _check_state_inputs(K: int, states, covs) -> tuple[np.ndarray | None, np.ndarray | None]:
+    if states is not None:
+        states = np.asarray(states, float)
+        if states.shape != (K, 6):
+            raise ValueError(f"states has shape {states.shape}: expected ({K}, 6) [x, vx, ax, y, vy, ay]")
+        if not np.isfinite(states).all():
+            raise ValueError("states: must be finite")
+    if covs is not None:
+        covs = np.asarray(covs, float)
+        if covs.shape != (K, 6, 6):
+            raise ValueError(f"covs has shape {covs.shape}: expected ({K}, 6, 6)")
+        if not np.isfinite(covs).all():
+            raise ValueError("covs: must be finite")
+    return states, covs
+
+
+def _trailing_min(x: np.ndarray, n: int) -> np.ndarray:
+    """min of x[max(0, k - n + 1) .. k] for every k."""
+    out = np.empty_like(x)
+    for k in range(x.shape[0]):
+        out[k] = x[max(0, k - n + 1) : k + 1].min()
+    return out
+
+
+def lane_change_runs(
+    offset_m: np.ndarray,
+    z: np.ndarray,
+    gate: np.ndarray,
+    min_offset_m: float,
+    z_on: float,
+    z_off: float,
+    radius: int,
+    sidelobe_window: int = 0,
+    sidelobe_ratio: float = 0.0,
+) -> np.ndarray:
+    """Lane-change runs from the lateral-displacement evidence: +1 left, -1 right, 0 none, per sample (K,).
+
+    A lane change is a peak: a sample where the gate holds, |z| >= z_on, |offset| >= min_offset_m, and
+    |z| is the largest of all such samples within ``radius`` samples either side. A lane change sliding
+    through the window leaves opposite-sign side lobes, at most D/S of its size, where it sits outside
+    the window's central span: a peak smaller than ``sidelobe_ratio`` times an opposite-sign peak within
+    ``sidelobe_window`` samples is such a lobe, not a lane change. A run extends either side of its
+    peak, at most ``radius`` samples, while the sign holds, the gate holds and |z| >= z_off
+    (hysteresis). The decision at sample k uses samples up to ``k + max(radius, sidelobe_window)``.
+    """
+    K = z.shape[0]
+    cand = gate & (np.abs(z) >= z_on) & (np.abs(offset_m) >= min_offset_m)
+    az = np.where(cand, np.abs(z), -np.inf)
+    peaks = []
+    for k in np.flatnonzero(cand):
+        lo, hi = max(0, k - radius), min(K, k + radius + 1)
+        if az[k] < az[lo:hi].max() or (az[lo:k] == az[k]).any():  # not the (first) strongest nearby
+            continue
+        peaks.append(k)
+    keep_peaks = []
+    for k in peaks:
+        rivals = [j for j in peaks if j != k and abs(j - k) <= sidelobe_window
+                  and np.sign(offset_m[j]) != np.sign(offset_m[k])]
+        if any(abs(offset_m[k]) < sidelobe_ratio * abs(offset_m[j]) for j in rivals):
+            continue
+        keep_peaks.append(k)
+    out = np.zeros(K, dtype=np.int8)
+    for k in keep_peaks:
+        sgn = 1 if offset_m[k] > 0 else -1
+        keep = gate & (np.sign(offset_m) == sgn) & (np.abs(z) >= z_off)
+        a = k
+        while a - 1 >= max(0, k - radius) and keep[a - 1] and out[a - 1] == 0:
+            a -= 1
+        b = k
+        while b + 1 < min(K, k + radius + 1) and keep[b + 1] and out[b + 1] == 0:
+            b += 1
+        out[a : b + 1] = sgn
+    return out
+
+
+def _classify_significance(t, p, profile, states, covs) -> np.ndarray:
+    K = t.shape[0]
+    states, covs = _check_state_inputs(K, states, covs)
+    fw = profile.forward
+    if states is not None:
+        vel = states[:, [1, 4]]
+        acc = states[:, [2, 5]]
+    else:
+        vel, acc = sample_kinematics(t, p, profile.window.samples, profile.window.virtual_factor)
+    if covs is not None:
+        Pv = covs[:, [1, 4]][:, :, [1, 4]]
+        Pa = covs[:, [2, 5]][:, :, [2, 5]]
+        Pp = covs[:, [0, 3]][:, :, [0, 3]]
+    else:
+        Pv = np.broadcast_to(np.eye(2) * fw.velocity_sigma_mps**2, (K, 2, 2))
+        Pa = np.broadcast_to(np.eye(2) * fw.accel_sigma_mps2**2, (K, 2, 2))
+        Pp = None
+    speed, _, a_f = driving_quantities(vel, acc)
+    ok = speed > _EPS
+    vhat = np.where(ok[:, None], vel / np.where(ok, speed, 1.0)[:, None], np.array([1.0, 0.0]))
+    nhat = np.stack([-vhat[:, 1], vhat[:, 0]], axis=1)
+    speed_std = np.sqrt(np.einsum("kc,kcd,kd->k", vhat, Pv, vhat))
+    cross_std = np.sqrt(np.einsum("kc,kcd,kd->k", nhat, Pv, nhat))
+    af_std = np.sqrt(np.einsum("kc,kcd,kd->k", vhat, Pa, vhat))
+    heading = np.unwrap(np.arctan2(vel[:, 1], vel[:, 0]))
+    heading_std = cross_std / np.maximum(speed, 0.1)
+
+    modes = np.full(K, ACCELERATING, dtype=np.int8)
+
+    # forward modes from significant a_f signs over the trailing window
+    sig = np.where(np.abs(a_f) > np.maximum(fw.deadband_mps2, fw.sigma * af_std), np.sign(a_f), 0.0)
+    for k in range(K):
+        s = sig[max(0, k - fw.window_samples + 1) : k + 1]
+        nz = s[s != 0]
+        if nz.size == 0 or (nz > 0).all():
+            modes[k] = ACCELERATING
+        elif (nz < 0).all():
+            modes[k] = DECELERATING
+        else:
+            modes[k] = CLOSING_GAP if nz[0] > 0 else WIDENING_GAP
+
+    # lane changes (peaks and hysteresis over the lateral-displacement evidence)
+    lc = profile.lane_change
+    evidence = lateral_displacement(t, p, Pp, lc.window_samples, lc.displacement_s, lc.error_correlation_s,
+                        lc.white_fraction, lc.position_sigma_m, Pv if covs is not None else None)
+    # turns first: a lane change is not looked for in a window that holds a turn
+    tn = profile.turn
+    lag = tn.window_samples - 1
+    turn = np.zeros(K, dtype=bool)
+    d_heading = np.zeros(K)
+    if lag < K:
+        d_std = np.full(K, np.inf)
+        d_heading[lag:] = heading[lag:] - heading[:-lag] if lag else 0.0
+        d_std[lag:] = np.hypot(heading_std[lag:], heading_std[:-lag] if lag else heading_std[lag:])
+        fast = _trailing_min(speed, tn.window_samples) >= tn.min_speed_mps
+        turn = fast & (np.abs(d_heading) >= np.maximum(np.radians(tn.heading_change_deg), tn.sigma * d_std))
+    recent_turn = -_trailing_min(-turn.astype(float), lc.window_samples) > 0
+
+    min_speed_lc = _trailing_min(speed, lc.window_samples)
+    bend = np.abs(np.nan_to_num(evidence.heading_change_rad, nan=np.inf))
+    straight = bend <= np.radians(lc.max_heading_change_deg)
+    gate = straight & (min_speed_lc >= lc.min_speed_mps) & ~recent_turn
+    lane = lane_change_runs(np.nan_to_num(evidence.offset_m), np.nan_to_num(evidence.z), gate,
+                            lc.min_offset_m, lc.z_on, lc.z_off, lc.peak_radius_samples, lc.window_samples,
+                            lc.sidelobe_ratio)
+    modes[lane > 0] = LEFT_LANE_CHANGE
+    modes[lane < 0] = RIGHT_LANE_CHANGE
+
+    modes[turn] = np.where(d_heading[turn] > 0, LEFT_TURN, RIGHT_TURN)
+
+    # stopping
+    st = profile.stop
+    u = _trailing_min(speed, st.window_samples)
+    noise_thr = np.minimum(st.sigma * _trailing_min(speed_std, st.window_samples), st.max_speed_mps)
+    stop_thr = np.maximum(st.speed_mps, noise_thr)
+    modes[u < stop_thr] = STOPPING
+    return modes

@@ -1,0 +1,1 @@
+"""Classification profiles shipped with groundlink: paper.toml, default.toml (see groundlink.profile)."""
