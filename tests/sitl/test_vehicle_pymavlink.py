@@ -23,6 +23,7 @@ from pymavlink import mavutil
 from payload.maths.frames import sensor_rotation_to_enu
 from sitl.clock import SimClock
 from sitl.flight import OrbitFlight
+from sitl.gimbal import Gimbal
 from sitl.vehicle import Vehicle, VehicleConfig
 
 M = mavutil.mavlink
@@ -33,9 +34,9 @@ ORBIT = dict(centre_xy_m=(1000.0, 700.0), radius_m=500.0, speed_mps=25.0, altitu
 TIMESTAMPED = {"time_boot_ms": 1e-3, "time_usec": 1e-6}
 
 
-def make_vehicle(**cfg) -> Vehicle:
+def make_vehicle(gimbal: Gimbal | None = None, **cfg) -> Vehicle:
     cfg.setdefault("tcp_port", 0)
-    return Vehicle(VehicleConfig(**cfg), OrbitFlight(**ORBIT), clock=SimClock(speedup=SPEEDUP))
+    return Vehicle(VehicleConfig(**cfg), OrbitFlight(**ORBIT), clock=SimClock(speedup=SPEEDUP), gimbal=gimbal)
 
 
 def connect(url: str):
@@ -321,8 +322,17 @@ def _gimbal_error_deg(v: Vehicle, gimbal, target_enu) -> float:
 
 
 @pytest.mark.parametrize("kind", ["command_long", "command_int"])
-def test_do_set_roi_location_points_the_gimbal(ardupilot, kind):
-    v, conn = ardupilot
+def test_do_set_roi_location_points_the_gimbal(kind):
+    # a slow gimbal (15 deg/s) so the slew spans many reports even if the loop is starved of CPU
+    with make_vehicle(flavour="ardupilot", gimbal=Gimbal(max_rate_rps=math.radians(15.0))) as v:
+        conn = connect(v.addresses[0])
+        try:
+            _roi_scenario(v, conn, kind)
+        finally:
+            conn.close()
+
+
+def _roi_scenario(v: Vehicle, conn, kind: str) -> None:
     conn.mav.request_data_stream_send(v.sysid, 1, M.MAV_DATA_STREAM_EXTRA3, 10, 1)
     down = wait_msg(conn, "GIMBAL_DEVICE_ATTITUDE_STATUS")
     assert (down.flags, down.target_system, down.gimbal_device_id) == (44, 0, 1)
@@ -339,7 +349,7 @@ def test_do_set_roi_location_points_the_gimbal(ardupilot, kind):
     ack = wait_msg(conn, "COMMAND_ACK", lambda a: a.command == M.MAV_CMD_DO_SET_ROI_LOCATION)
     assert ack.result == M.MAV_RESULT_ACCEPTED
     errors = []
-    t_end = v.clock.now_s() + 6.0
+    t_end = v.clock.now_s() + 8.0
     while v.clock.now_s() < t_end:
         m = conn.recv_match(type="GIMBAL_DEVICE_ATTITUDE_STATUS", blocking=True, timeout=0.1)
         if m is not None:
