@@ -47,7 +47,7 @@ def mode_string(modes: np.ndarray) -> str:
 
 
 def collapse_runs(text: str) -> str:
-    """Each run of one symbol becomes one symbol: '4447772224' -> '47424'."""
+    """Each run of one symbol becomes one symbol: '44477744422' -> '4742'."""
     return "".join(c for i, c in enumerate(text) if i == 0 or c != text[i - 1])
 
 

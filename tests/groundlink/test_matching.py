@@ -59,7 +59,7 @@ def test_exact_counts_are_overlapping():
     assert count("4272427", ["27", "72"]) == 3  # '27' at 1 and 5, '72' at 2
     assert count("4272427", ["2", "7"]) == 5
     assert run_count("44222447774", "27") == 2 and run_count("2727", "27") == 1
-    assert collapse_runs("4447772224") == "47424"
+    assert collapse_runs("4447772224") == "4724" and collapse_runs("44477744422") == "4742"
     assert is_subsequence("72", "4474442") and not is_subsequence("72", "4424447")
 
 
