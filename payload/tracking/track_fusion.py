@@ -1,0 +1,404 @@
+"""Track-to-track fusion across UAVs: common time, association, Covariance Intersection, global ids.
+
+Paper Section 2.4 (eq. 12-13) for the fusion itself; the rest is this module's design.
+
+Each UAV publishes its confirmed local tracks; every UAV runs the same :class:`TrackFusion` on the
+latest batch of each UAV (its own included) and gets one fused track per vehicle:
+
+1. **Common time.** A batch older than ``peer_timeout_s`` before the fusion time ``t_s`` does not
+   count (its UAV is silent); every other batch is predicted from its own time to ``t_s`` with the
+   Singer model (eq. 1-3, 8; each batch its own ``dt``).
+2. **Association.** UAVs are taken in increasing ``uav_id`` (never in the order the caller lists
+   them). The first one's tracks start the clusters; each following UAV's tracks are gated against
+   the clusters' current fused estimates on the position difference, ``d^2 = dp^T (C_c + C_t)^-1 dp``
+   with the chi-square gate of 2 degrees of freedom, and assigned by global nearest neighbour
+   (:func:`payload.tracking.association.assign`; cost ``d^2``, minus ``sticky_bonus`` for a pair whose
+   track and cluster carried the same global id at the previous step, so that associations hold
+   through brief ambiguity). A cluster takes at most one track per UAV; unassigned tracks start
+   clusters.
+3. **Fusion.** Each cluster's estimate is the Covariance Intersection of its members (eq. 12-13,
+   :func:`payload.maths.fusion.covariance_intersection_pairs` applied member by member in the order of
+   step 2, vectorised over clusters; ``"optimal"`` weights all members at once with
+   :func:`payload.maths.fusion.covariance_intersection` instead).
+4. **Global ids.** The fused id of a cluster is a local track id of the swarm, chosen by a rule that
+   depends only on the clusters and on what each member track was labelled before:
+
+   - every member track remembers the global id (its *label*) of the cluster it was last in;
+   - a label whose originator (the member track whose own id it is) is in no current cluster is
+     *inherited*: a cluster carrying inherited labels takes the smallest one no other cluster took
+     (clusters taken in the order of their smallest member key ``(uav_id, local_id)``);
+   - any other cluster is named after its smallest *naming* member, a member that carries its own id
+     as label or is new to this fusion (if none, its smallest member).
+
+   So a new cluster is named after its smallest member; a global id stays with the cluster as long
+   as any member that carried it remains (a peer going silent leaves its partner holding the id; a
+   restarted peer's new tracks join and take the id); ids are unique at every step. Labels of members
+   not seen for ``forget_after_s`` are forgotten.
+
+**Agreement between UAVs.** Everything above is a deterministic function of the inputs and of the
+label memory, in which the order the batches are handed in plays no part: two UAVs that fused the
+same sequence of batch sets compute identical clusters, estimates and ids. UAVs see each other's
+tracks a message late, so their memories differ; the rule converges anyway: a UAV names a vehicle
+after its own track until the peer's track of it arrives, then both use the smaller of the two ids
+(so a fused id may change once, in a vehicle's first scans; tests measure > 97 % agreement with
+one-scan-old peer batches). Failure modes: (a) a UAV that starts late has no memory: a cluster
+whose id is inherited (its originator gone before the UAV started) is named after its smallest
+member there, and the UAVs disagree on it while it lasts; (b) a pair of tracks near the edge of the
+gate can be associated on one UAV and not on the other for a while; (c) local ids must be unique
+across the swarm (payload.tracking.ids prefixes them with the UAV), a duplicate is refused; (d) when
+a local tracker swaps two vehicles' tracks, the fused ids follow the local tracks.
+
+Pure: no I/O, no clock; ``t_s`` and the batch times come from the messages.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from payload.maths.fusion import CRITERIA, covariance_intersection, covariance_intersection_pairs
+from payload.maths.kalman import kalman_predict
+from payload.maths.singer import DEFAULT_ALPHA, singer_process_noise, singer_transition
+from payload.tracking.association import assign, gate, gate_threshold, position_covariances
+from payload.tracking.tracker import TRACKER_SIGMA_M
+
+__all__ = ["FusedTracks", "FusionConfig", "TrackFusion", "TrackSource"]
+
+MIN_UAV_ID, MAX_UAV_ID = 1, 64  # the contributor mask has one bit per UAV (payload.keys)
+_POS = [0, 3]
+
+
+class TrackSource(Protocol):
+    """What :meth:`TrackFusion.step` reads from one UAV's batch (payload.wire's TrackBatch and
+    payload.tracking.tracker's Tracks both qualify): ``t_s`` the time the states are valid at,
+    ``track_id`` (n,) uint64, ``state`` (n, 6), ``covariance`` (n, 6, 6)."""
+
+    t_s: float
+    track_id: np.ndarray
+    state: np.ndarray
+    covariance: np.ndarray
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """Track fusion parameters (module doc). Validated: ValueError names the field.
+
+    Attributes:
+        alpha, sigma_m: Singer model used to bring batches to the common time.
+        gate_probability: gate on the position difference (chi-square, 2 dof).
+        peer_timeout_s: a batch older than this (before ``t_s``) is from a silent UAV and not used.
+        forget_after_s: labels of member tracks not seen for this long are forgotten.
+        sticky_bonus: cost reduction (in d^2) of a pair that shared a global id at the previous step.
+        criterion: CI criterion, ``"trace"`` or ``"det"``.
+        n_ary: ``"sequential"`` (pairwise CI member by member, vectorised) or ``"optimal"`` (weights of
+            all members at once, a small optimisation per cluster of three or more).
+        time_slack_s: a batch may be this much newer than ``t_s`` (clock jitter) and is then used as is.
+    """
+
+    alpha: float = DEFAULT_ALPHA
+    sigma_m: float = TRACKER_SIGMA_M
+    gate_probability: float = 0.997
+    peer_timeout_s: float = 2.0
+    forget_after_s: float = 30.0
+    sticky_bonus: float = 4.0
+    criterion: str = "trace"
+    n_ary: str = "sequential"
+    time_slack_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("alpha", "sigma_m", "peer_timeout_s", "forget_after_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v <= 0:
+                raise ValueError(f"FusionConfig.{name}={v!r}: must be a finite number > 0")
+        for name in ("sticky_bonus", "time_slack_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v < 0:
+                raise ValueError(f"FusionConfig.{name}={v!r}: must be a finite number >= 0")
+        p = self.gate_probability
+        if isinstance(p, bool) or not isinstance(p, int | float) or not 0.0 < p < 1.0:
+            raise ValueError(f"FusionConfig.gate_probability={p!r}: must be a probability in (0, 1)")
+        if self.criterion not in CRITERIA:
+            raise ValueError(f"FusionConfig.criterion={self.criterion!r}: must be one of {CRITERIA}")
+        if self.n_ary not in ("sequential", "optimal"):
+            raise ValueError(f"FusionConfig.n_ary={self.n_ary!r}: must be 'sequential' or 'optimal'")
+
+    def replace(self, **changes: object) -> FusionConfig:
+        """A copy with ``changes`` (validated)."""
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class FusedTracks:
+    """Fused tracks at ``t_s``, sorted by global id.
+
+    ``track_id`` (m,) uint64 global ids; ``state`` (m, 6); ``covariance`` (m, 6, 6); ``contributors``
+    (m,) uint64 mask, bit ``uav_id - 1`` per contributing UAV; ``n_members`` (m,). The members:
+    ``member_cluster`` (p,) row of the fused track, ``member_uav`` (p,), ``member_track_id`` (p,)
+    uint64, sorted by row then UAV. ``active_uavs``: the UAVs whose batches counted.
+    """
+
+    t_s: float
+    track_id: np.ndarray
+    state: np.ndarray
+    covariance: np.ndarray
+    contributors: np.ndarray
+    n_members: np.ndarray
+    member_cluster: np.ndarray
+    member_uav: np.ndarray
+    member_track_id: np.ndarray
+    active_uavs: tuple[int, ...]
+
+    def __len__(self) -> int:
+        return int(self.track_id.shape[0])
+
+    @property
+    def position(self) -> np.ndarray:
+        """(m, 2) ENU positions."""
+        return self.state[:, _POS]
+
+
+class TrackFusion:
+    """Fuses the UAVs' local tracks step by step, keeping the label memory of the global ids (module doc)."""
+
+    def __init__(self, config: FusionConfig | None = None):
+        self.config = config if config is not None else FusionConfig()
+        if not isinstance(self.config, FusionConfig):
+            raise ValueError(f"config={config!r}: must be a FusionConfig")
+        self._gate = gate_threshold(self.config.gate_probability)
+        self._fq_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._labels: dict[tuple[int, int], tuple[int, float]] = {}  # (uav, local id) -> (label, last seen)
+        self.t_s: float | None = None
+
+    @property
+    def n_remembered(self) -> int:
+        """Member tracks whose label is remembered."""
+        return len(self._labels)
+
+    def step(self, t_s: float | None, tracks_by_uav: Mapping[int, TrackSource]) -> FusedTracks:
+        """Fuse the latest batch of each UAV at time ``t_s`` (None: the newest batch's time).
+
+        Args:
+            t_s: fusion time (s), from message timestamps.
+            tracks_by_uav: ``{uav_id: batch}`` with ``uav_id`` in 1..64 and each batch a
+                :class:`TrackSource`; batches older than ``peer_timeout_s`` are ignored.
+
+        Raises:
+            ValueError: a bad uav id, a batch of wrong shapes or non-finite values, a batch newer than
+                ``t_s`` by more than ``time_slack_s``, ``t_s`` earlier than the previous step, or a
+                local track id present in two UAVs' batches (names the field).
+        """
+        c = self.config
+        batches = self._check(t_s, tracks_by_uav)
+        if t_s is None:
+            t_s = max((b[0] for b in batches.values()), default=self.t_s if self.t_s is not None else 0.0)
+        t_s = float(t_s)
+        active = [u for u in sorted(batches) if t_s - batches[u][0] <= c.peer_timeout_s]
+
+        # 1. common time
+        preds = {}
+        for u in active:
+            tb, ids, x, P = batches[u]
+            dt = t_s - tb
+            if dt > 1e-9 and ids.size:
+                F, Q = self._fq(dt)
+                x, P = kalman_predict(x, P, F, Q)
+            preds[u] = (ids, x, P)
+
+        # 2-3. association and sequential CI, UAV by UAV in increasing uav_id
+        cx = np.empty((0, 6))
+        cP = np.empty((0, 6, 6))
+        m_cluster: list[np.ndarray] = []
+        m_uav: list[np.ndarray] = []
+        m_id: list[np.ndarray] = []
+        c_prev = np.empty(0, np.uint64)  # previous label of each cluster's first member
+        c_known = np.empty(0, bool)  # ... if it had one
+        for u in active:
+            ids, x, P = preds[u]
+            if ids.size == 0:
+                continue
+            prev, known = self._previous_labels(u, ids)
+            nc = cx.shape[0]
+            if nc:
+                g = gate(cx[:, _POS], position_covariances(cP), x[:, _POS], position_covariances(P),
+                         self._gate)
+                cost = g.d2.copy()
+                same = c_known[g.track_idx] & known[g.meas_idx] & (c_prev[g.track_idx] == prev[g.meas_idx])
+                cost[same] = np.maximum(cost[same] - c.sticky_bonus, 0.0)
+                a = assign(nc, ids.size, g.track_idx, g.meas_idx, cost, miss_cost=self._gate)
+                ci, tj = a.track_idx, a.meas_idx
+                if ci.size:
+                    fx, fP, _ = covariance_intersection_pairs(cx[ci], cP[ci], x[tj], P[tj], c.criterion)
+                    cx, cP = cx.copy(), cP.copy()
+                    cx[ci], cP[ci] = fx, fP
+                    m_cluster.append(ci)
+                    m_uav.append(np.full(ci.size, u))
+                    m_id.append(ids[tj])
+                new = a.unmatched_measurements
+            else:
+                new = np.arange(ids.size)
+            cx = np.concatenate([cx, x[new]])
+            cP = np.concatenate([cP, P[new]])
+            c_prev = np.concatenate([c_prev, prev[new]])
+            c_known = np.concatenate([c_known, known[new]])
+            m_cluster.append(np.arange(nc, nc + new.size))
+            m_uav.append(np.full(new.size, u))
+            m_id.append(ids[new])
+
+        if m_cluster:
+            mc = np.concatenate(m_cluster)
+            mu = np.concatenate(m_uav).astype(np.int64)
+            mi = np.concatenate(m_id).astype(np.uint64)
+        else:
+            mc, mu, mi = np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, np.uint64)
+        order = np.lexsort((mu, mc))
+        mc, mu, mi = mc[order], mu[order], mi[order]
+        n_clusters = cx.shape[0]
+        if c.n_ary == "optimal" and n_clusters:
+            cx, cP = self._optimal(cx, cP, mc, mu, mi, preds)
+
+        # 4. global ids
+        labels = self._assign_labels(n_clusters, mc, mu, mi, t_s)
+        rank = np.argsort(labels, kind="stable")
+        inv = np.empty(n_clusters, np.int64)
+        inv[rank] = np.arange(n_clusters)
+        mc = inv[mc]
+        order = np.lexsort((mu, mc))
+        mc, mu, mi = mc[order], mu[order], mi[order]
+        contributors = np.zeros(n_clusters, np.uint64)
+        np.bitwise_or.at(contributors, mc, np.left_shift(np.uint64(1), (mu - 1).astype(np.uint64)))
+        self.t_s = t_s
+        return FusedTracks(
+            t_s=t_s,
+            track_id=labels[rank],
+            state=cx[rank],
+            covariance=cP[rank],
+            contributors=contributors,
+            n_members=np.bincount(mc, minlength=n_clusters),
+            member_cluster=mc,
+            member_uav=mu,
+            member_track_id=mi,
+            active_uavs=tuple(active),
+        )
+
+    # --------------------------------------------------------------------- internals
+
+    def _check(self, t_s: float | None, tracks_by_uav: Mapping[int, TrackSource]) -> dict:
+        if not isinstance(tracks_by_uav, Mapping):
+            raise ValueError(
+                f"tracks_by_uav={type(tracks_by_uav).__name__}: must be a mapping uav_id -> tracks"
+            )
+        if t_s is not None:
+            if isinstance(t_s, bool) or not isinstance(t_s, int | float | np.floating | np.integer):
+                raise ValueError(f"t_s={t_s!r}: must be a number (s) or None")
+            if not np.isfinite(t_s):
+                raise ValueError(f"t_s={t_s!r}: must be finite (s)")
+            if self.t_s is not None and t_s < self.t_s:
+                raise ValueError(f"t_s={t_s!r}: earlier than the previous fusion at {self.t_s!r} (s)")
+        out = {}
+        owner: dict[int, int] = {}
+        for u, b in tracks_by_uav.items():
+            bad_u = isinstance(u, bool) or not isinstance(u, int | np.integer)
+            if bad_u or not MIN_UAV_ID <= u <= MAX_UAV_ID:
+                raise ValueError(f"uav_id={u!r}: must be an integer in {MIN_UAV_ID}..{MAX_UAV_ID}")
+            u = int(u)
+            tb = float(b.t_s)
+            if not np.isfinite(tb):
+                raise ValueError(f"tracks[{u}].t_s={b.t_s!r}: must be finite (s)")
+            if t_s is not None and tb > t_s + self.config.time_slack_s:
+                raise ValueError(f"tracks[{u}].t_s={tb!r}: newer than the fusion time t_s={t_s!r}")
+            ids = np.asarray(b.track_id, dtype=np.uint64)
+            n = ids.shape[0] if ids.ndim == 1 else -1
+            x = np.asarray(b.state, dtype=float)
+            P = np.asarray(b.covariance, dtype=float)
+            if ids.ndim != 1 or x.shape != (n, 6) or P.shape != (n, 6, 6):
+                raise ValueError(
+                    f"tracks[{u}]: track_id {ids.shape}, state {x.shape}, covariance {P.shape}: "
+                    "expected (n,), (n, 6), (n, 6, 6)"
+                )
+            if not (np.isfinite(x).all() and np.isfinite(P).all()):
+                raise ValueError(f"tracks[{u}]: state or covariance not finite")
+            if np.unique(ids).size != ids.size:
+                srt = np.sort(ids)
+                dup = int(srt[np.flatnonzero(srt[1:] == srt[:-1])[0]])
+                raise ValueError(f"tracks[{u}].track_id: {dup} twice")
+            for i in ids.tolist():
+                other = owner.setdefault(i, u)
+                if other != u:
+                    raise ValueError(
+                        f"tracks[{u}].track_id: {i} also in the batch of uav {other} "
+                        "(local ids must be unique across the swarm)"
+                    )
+            out[u] = (tb, ids, x, P)
+        return out
+
+    def _fq(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        key = round(dt, 9)
+        fq = self._fq_cache.get(key)
+        if fq is None:
+            if len(self._fq_cache) >= 256:
+                self._fq_cache.clear()
+            fq = (singer_transition(key, self.config.alpha),
+                  singer_process_noise(key, self.config.alpha, self.config.sigma_m))
+            self._fq_cache[key] = fq
+        return fq
+
+    def _previous_labels(self, u: int, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(labels (n,) uint64, known (n,) bool) remembered for UAV u's tracks ``ids``."""
+        mem = self._labels
+        got = [mem.get((u, i)) for i in ids.tolist()]
+        known = np.array([g is not None for g in got], dtype=bool)
+        labels = np.array([g[0] if g is not None else 0 for g in got], dtype=np.uint64)
+        return labels, known
+
+    def _optimal(self, cx, cP, mc, mu, mi, preds):
+        """Recompute clusters of three or more members with jointly optimal CI weights."""
+        cx, cP = cx.copy(), cP.copy()
+        counts = np.bincount(mc, minlength=cx.shape[0])
+        rows = {u: {int(i): k for k, i in enumerate(preds[u][0].tolist())} for u in preds}
+        for cl in np.flatnonzero(counts >= 3):
+            sel = np.flatnonzero(mc == cl)
+            xs = np.stack([preds[int(mu[s])][1][rows[int(mu[s])][int(mi[s])]] for s in sel])
+            Ps = np.stack([preds[int(mu[s])][2][rows[int(mu[s])][int(mi[s])]] for s in sel])
+            r = covariance_intersection(xs, Ps, self.config.criterion)
+            cx[cl], cP[cl] = r.mean, r.cov
+        return cx, cP
+
+    def _assign_labels(
+        self, n: int, mc: np.ndarray, mu: np.ndarray, mi: np.ndarray, t_s: float
+    ) -> np.ndarray:
+        """The global id of each of the n clusters (module doc, step 4); updates the label memory."""
+        mem = self._labels
+        members: list[list[tuple[int, int]]] = [[] for _ in range(n)]
+        for cl, u, i in zip(mc.tolist(), mu.tolist(), mi.tolist(), strict=True):
+            members[cl].append((u, i))  # sorted by uav within a cluster (mc, mu order)
+        present = {i for ms in members for _, i in ms}
+        label: list[int | None] = [None] * n
+        inherited: list[list[int]] = []
+        for ms in members:
+            carried = {mem[k][0] for k in ms if k in mem}
+            inherited.append(sorted(lab for lab in carried if lab not in present))
+        # inherited ids first (they outlived their originator), by smallest member key
+        taken: set[int] = set()
+        for cl in sorted((cl for cl in range(n) if inherited[cl]), key=lambda cl: min(members[cl])):
+            for lab in inherited[cl]:
+                if lab not in taken:
+                    label[cl] = lab
+                    taken.add(lab)
+                    break
+        # then the smallest naming member: one that carries its own id or is new to this fusion
+        for cl, ms in enumerate(members):
+            if label[cl] is None:
+                naming = [k for k in ms if k not in mem or mem[k][0] == k[1]]
+                label[cl] = min(naming or ms)[1]
+        # remember, forget
+        for cl, ms in enumerate(members):
+            for k in ms:
+                mem[k] = (label[cl], t_s)
+        horizon = t_s - self.config.forget_after_s
+        for k in [k for k, (_, seen) in mem.items() if seen < horizon]:
+            del mem[k]
+        return np.array(label, dtype=np.uint64)

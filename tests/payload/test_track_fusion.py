@@ -1,0 +1,329 @@
+"""Tests of cross-UAV track fusion and global ids (payload.tracking.track_fusion)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from payload.maths.fusion import covariance_intersection_pairs
+from payload.tracking.ids import TrackIdAllocator, make_track_id
+from payload.tracking.track_fusion import FusedTracks, FusionConfig, TrackFusion
+from payload.tracking.tracker import Tracker, Tracks
+from tests.payload.test_tracker import detect, match_clear_mot, simulate_truth
+
+# ----------------------------------------------------------------------------- helpers
+
+
+@dataclass
+class Batch:
+    """A minimal track batch (the TrackSource protocol)."""
+
+    t_s: float
+    track_id: np.ndarray
+    state: np.ndarray
+    covariance: np.ndarray
+
+
+def _batch(t_s: float, ids: list[int], pos: list[tuple[float, float]], sd: float = 3.0) -> Batch:
+    n = len(ids)
+    x = np.zeros((n, 6))
+    x[:, 0], x[:, 3] = np.array(pos, dtype=float).reshape(n, 2).T
+    P = np.tile(np.diag([sd**2, 4.0, 1.0, sd**2, 4.0, 1.0]), (n, 1, 1))
+    return Batch(t_s, np.array(ids, dtype=np.uint64), x, P)
+
+
+def _ids_by_member(f: FusedTracks) -> dict[int, int]:
+    return {int(m): int(f.track_id[c]) for c, m in zip(f.member_cluster, f.member_track_id, strict=True)}
+
+
+A1, A2, A3 = (int(make_track_id(1, 0, s)) for s in (1, 2, 3))
+B1, B2, B3 = (int(make_track_id(2, 0, s)) for s in (1, 2, 3))
+C1 = int(make_track_id(3, 0, 1))
+
+# ----------------------------------------------------------------------------- small cases
+
+
+def test_same_vehicle_seen_by_two_uavs_fuses_to_one_track_named_after_the_smallest_member():
+    fus = TrackFusion()
+    a = _batch(10.0, [A1, A2], [(0, 0), (200, 0)])
+    b = _batch(10.0, [B1, B2], [(2, 1), (500, 500)])
+    f = fus.step(10.0, {2: b, 1: a})
+    assert len(f) == 3
+    ids = _ids_by_member(f)
+    assert ids[A1] == ids[B1] == A1  # associated, named after (uav 1, A1)
+    assert ids[A2] == A2 and ids[B2] == B2  # singletons keep their own ids
+    row = int(np.flatnonzero(f.track_id == A1)[0])
+    assert f.n_members[row] == 2 and int(f.contributors[row]) == 0b11
+    # the fused estimate is the CI of the two
+    ref = covariance_intersection_pairs(a.state[:1], a.covariance[:1], b.state[:1], b.covariance[:1])
+    np.testing.assert_allclose(f.state[row], ref.mean[0], rtol=1e-12)
+    np.testing.assert_allclose(f.covariance[row], ref.cov[0], rtol=1e-12)
+    assert f.active_uavs == (1, 2)
+
+
+def test_far_apart_tracks_are_not_associated():
+    f = TrackFusion().step(1.0, {1: _batch(1.0, [A1], [(0, 0)]), 2: _batch(1.0, [B1], [(30, 0)])})
+    assert len(f) == 2  # 30 m with 3 m sigmas each: d^2 = 50 > 11.6
+
+
+def test_peer_batches_are_predicted_to_the_common_time():
+    a = _batch(10.0, [A1], [(100, 0)])
+    b = _batch(9.0, [B1], [(80, 0)])  # one second older, moving East at 20 m/s
+    b.state[0, 1] = 20.0
+    f = TrackFusion().step(10.0, {1: a, 2: b})
+    assert len(f) == 1 and f.n_members[0] == 2  # predicted to x = 100, it matches A1
+    assert abs(f.state[0, 0] - 100.0) < 0.5
+
+
+def test_global_id_survives_the_originator_leaving_and_new_members_inherit_it():
+    fus = TrackFusion(FusionConfig(peer_timeout_s=1.0))
+    f = fus.step(0.0, {1: _batch(0.0, [A1], [(0, 0)]), 2: _batch(0.0, [B1], [(1, 0)])})
+    assert f.track_id.tolist() == [A1]
+    # UAV 1 goes silent: its last batch is stale after 1 s; B1 keeps the id A1
+    stale_a = _batch(0.0, [A1], [(0, 0)])
+    for t in (0.5, 1.0, 2.0, 3.0):
+        f = fus.step(t, {1: stale_a, 2: _batch(t, [B1], [(1, 0)])})
+        assert f.track_id.tolist() == [A1], t
+    assert f.active_uavs == (2,)
+    # UAV 1 comes back restarted (new boot, new local id), and a third UAV joins: they inherit A1
+    a_new = int(make_track_id(1, 1, 1))
+    f = fus.step(3.5, {1: _batch(3.5, [a_new], [(0, 1)]), 2: _batch(3.5, [B1], [(1, 0)]),
+                       3: _batch(3.5, [C1], [(1, 1)])})
+    assert f.track_id.tolist() == [A1] and f.n_members.tolist() == [3]
+    assert int(f.contributors[0]) == 0b111
+
+
+def test_split_keeps_the_id_with_the_originator_and_names_the_other_part_fresh():
+    fus = TrackFusion()
+    fus.step(0.0, {1: _batch(0.0, [A1], [(0, 0)]), 2: _batch(0.0, [B1], [(1, 0)])})
+    f = fus.step(0.5, {1: _batch(0.5, [A1], [(0, 0)]), 2: _batch(0.5, [B1], [(60, 0)])})
+    assert _ids_by_member(f) == {A1: A1, B1: B1}
+    # split where the originator is gone: B1 and C1 carried A1; the one with the smaller key keeps it
+    fus = TrackFusion()
+    fus.step(0.0, {1: _batch(0.0, [A1], [(0, 0)]), 2: _batch(0.0, [B1], [(1, 0)]),
+                   3: _batch(0.0, [C1], [(0, 1)])})
+    f = fus.step(0.5, {2: _batch(0.5, [B1], [(1, 0)]), 3: _batch(0.5, [C1], [(80, 1)])})
+    assert _ids_by_member(f) == {B1: A1, C1: C1}
+
+
+def test_merge_of_two_fused_tracks_takes_the_smallest_originator_id():
+    fus = TrackFusion()
+    fus.step(0.0, {1: _batch(0.0, [A1], [(0, 0)]), 2: _batch(0.0, [B1], [(40, 0)])})
+    f = fus.step(0.5, {1: _batch(0.5, [A1], [(0, 0)]), 2: _batch(0.5, [B1], [(1, 0)])})
+    assert f.track_id.tolist() == [A1] and f.n_members.tolist() == [2]
+
+
+def test_ids_are_unique_even_when_labels_conflict():
+    fus = TrackFusion()
+    fus.step(0.0, {1: _batch(0.0, [A1, A2], [(0, 0), (500, 0)]),
+                   2: _batch(0.0, [B1, B2], [(1, 0), (501, 0)])})
+    # swap: B1 now near A2 and B2 near A1 -- labels cross; every id is still used once
+    f = fus.step(0.5, {1: _batch(0.5, [A1, A2], [(0, 0), (500, 0)]),
+                       2: _batch(0.5, [B1, B2], [(501, 0), (1, 0)])})
+    assert len(set(f.track_id.tolist())) == len(f) == 2
+    assert set(f.track_id.tolist()) == {A1, A2}  # originators present: each cluster keeps its A id
+
+
+def test_refuses_bad_input_naming_the_field():
+    fus = TrackFusion()
+    a = _batch(1.0, [A1], [(0, 0)])
+    with pytest.raises(ValueError, match="uav_id=0"):
+        fus.step(1.0, {0: a})
+    with pytest.raises(ValueError, match=r"tracks\[2\].track_id: .* also in the batch of uav 1"):
+        fus.step(1.0, {1: a, 2: _batch(1.0, [A1], [(0, 0)])})
+    with pytest.raises(ValueError, match=r"tracks\[1\].t_s=5.0: newer"):
+        fus.step(1.0, {1: _batch(5.0, [A1], [(0, 0)])})
+    with pytest.raises(ValueError, match=r"tracks\[1\]: track_id"):
+        fus.step(1.0, {1: Batch(1.0, np.array([A1], np.uint64), np.zeros((1, 4)), np.zeros((1, 6, 6)))})
+    with pytest.raises(ValueError, match="twice"):
+        fus.step(1.0, {1: _batch(1.0, [A1, A1], [(0, 0), (9, 9)])})
+    fus.step(2.0, {1: a})
+    with pytest.raises(ValueError, match="t_s=1.5: earlier"):
+        fus.step(1.5, {1: a})
+    for field, value in (("gate_probability", 1.5), ("peer_timeout_s", 0.0), ("criterion", "max"),
+                         ("n_ary", "all"), ("sticky_bonus", -1.0)):
+        with pytest.raises(ValueError, match=f"FusionConfig.{field}"):
+            FusionConfig(**{field: value})
+
+
+def test_optimal_n_ary_weights_are_no_worse_in_trace():
+    rng = np.random.default_rng(0)
+    batches = {}
+    for u in (1, 2, 3):
+        b = _batch(0.0, [int(make_track_id(u, 0, 1))], [tuple(rng.normal(size=2))])
+        A = rng.normal(size=(6, 6))
+        b.covariance[0] = A @ A.T + np.diag([9.0, 4, 1, 9, 4, 1])
+        batches[u] = b
+    seq = TrackFusion().step(0.0, batches)
+    opt = TrackFusion(FusionConfig(n_ary="optimal")).step(0.0, batches)
+    assert len(seq) == len(opt) == 1 and opt.n_members[0] == 3
+    assert np.trace(opt.covariance[0]) <= np.trace(seq.covariance[0]) + 1e-9
+
+
+# ----------------------------------------------------------------------------- two UAVs, many vehicles
+
+
+@dataclass
+class TwoUavRun:
+    truth_pos: list[np.ndarray]
+    truth_id: list[np.ndarray]
+    local: dict[int, list[Tracks]]
+    fused_on: dict[int, list[FusedTracks]]  # what each UAV computed
+
+
+def _two_uav_run(
+    seed: int = 5, n_targets: int = 40, n_scans: int = 70, silent: dict[int, range] | None = None,
+    restart: dict[int, int] | None = None,
+) -> TwoUavRun:
+    """Two UAVs seeing the same traffic with differently oriented noise ellipses (UAV 1's along x,
+    UAV 2's along y, as from two lines of sight), each running its own tracker and its own fusion
+    over both batches. ``silent[u]``: scans during which UAV u publishes nothing (its peer keeps its
+    last batch); ``restart[u] = s``: UAV u's process restarts at scan s (new tracker, boot 1)."""
+    silent = silent or {}
+    restart = restart or {}
+    truth = simulate_truth(seed, n_targets, n_scans)
+    scenes = {1: detect(truth, seed + 1, orientation_rad=(-0.2, 0.2)),
+              2: detect(truth, seed + 2, orientation_rad=(np.pi / 2 - 0.2, np.pi / 2 + 0.2))}
+    trackers = {u: Tracker(ids=TrackIdAllocator(uav_id=u, boot=0)) for u in (1, 2)}
+    fusions = {u: TrackFusion() for u in (1, 2)}
+    published: dict[int, Tracks] = {}
+    run = TwoUavRun(truth.pos, truth.ids, {1: [], 2: []}, {1: [], 2: []})
+    for s, t in enumerate(truth.t_s):
+        for u in (1, 2):
+            if restart.get(u) == s:
+                trackers[u] = Tracker(ids=TrackIdAllocator(uav_id=u, boot=1))
+            sc = scenes[u]
+            out = trackers[u].step(t, sc.z[s], sc.R[s])
+            run.local[u].append(out)
+            if s not in silent.get(u, ()):
+                published[u] = out
+        # each UAV fuses its own newest tracks with the peer's latest published batch; opposite orders
+        for u, peer in ((1, 2), (2, 1)):
+            view = {u: run.local[u][-1]}
+            if peer in published:
+                view[peer] = published[peer]
+            ordered = dict(sorted(view.items(), reverse=(u == 2)))
+            run.fused_on[u].append(fusions[u].step(t, ordered))
+    return run
+
+
+@dataclass
+class FusedScore:
+    errors: list[float]
+    switches: int  # id changes of a vehicle's matched track after the warm-up
+    early_switches: int  # ... before it (a fused id may change once while the UAVs' views merge)
+    duplicates: list[int]  # fused tracks matched to no vehicle, per scan
+    missed: list[int]
+    matches: list[dict[int, int]]
+
+
+def _score(run: TwoUavRun, outputs: list, warmup: int = 10) -> FusedScore:
+    last: dict[int, int] = {}
+    sc = FusedScore([], 0, 0, [], [], [])
+    for s, out in enumerate(outputs):
+        tp, tid = run.truth_pos[s], run.truth_id[s]
+        pairs = match_clear_mot(last, tid, tp, out.track_id, out.position, 25.0)
+        for k, j in pairs:
+            target, tr = int(tid[j]), int(out.track_id[k])
+            if target in last and last[target] != tr:
+                if s >= warmup:
+                    sc.switches += 1
+                else:
+                    sc.early_switches += 1
+            last[target] = tr
+        sc.matches.append({int(tid[j]): int(out.track_id[k]) for k, j in pairs})
+        if s >= warmup:
+            sc.errors.extend(float(np.linalg.norm(out.position[k] - tp[j])) for k, j in pairs)
+            sc.duplicates.append(len(out) - len(pairs))
+            sc.missed.append(len(tid) - len(pairs))
+    return sc
+
+
+@pytest.fixture(scope="module")
+def two_uavs() -> TwoUavRun:
+    return _two_uav_run()
+
+
+def test_both_uavs_compute_identical_fused_tracks_and_ids(two_uavs):
+    for fa, fb in zip(two_uavs.fused_on[1], two_uavs.fused_on[2], strict=True):
+        np.testing.assert_array_equal(fa.track_id, fb.track_id)
+        np.testing.assert_array_equal(fa.state, fb.state)
+        np.testing.assert_array_equal(fa.member_track_id, fb.member_track_id)
+
+
+def test_one_fused_track_per_vehicle_with_few_id_switches(two_uavs):
+    sc = _score(two_uavs, two_uavs.fused_on[1])
+    assert np.mean(sc.missed) < 0.5
+    assert np.mean(sc.duplicates) < 0.5
+    assert sc.switches <= 3  # 40 vehicles x 60 scans after the warm-up (UAV 1's tracker swaps one pair)
+    # a vehicle whose track UAV 2 confirmed before UAV 1 is renamed once, to the smaller (UAV 1) id
+    assert sc.early_switches <= 10
+    last = two_uavs.fused_on[1][-1]
+    assert np.mean(last.n_members == 2) > 0.9  # nearly every vehicle is seen and fused from both UAVs
+
+
+def test_fused_error_is_below_each_local_error(two_uavs):
+    fused = np.mean(_score(two_uavs, two_uavs.fused_on[1]).errors)
+    local = [np.mean(_score(two_uavs, two_uavs.local[u]).errors) for u in (1, 2)]
+    assert fused < min(local)
+    assert fused < 0.9 * np.mean(local)
+
+
+def test_a_silent_peer_leaves_ids_and_count_stable_and_is_fused_again_when_back():
+    # UAV 1 (whose ids name the fused tracks) is silent for scans 30-49; UAV 2's view is scored.
+    run = _two_uav_run(silent={1: range(30, 50)})
+    sc = _score(run, run.fused_on[2])
+    before, during, after = sc.matches[29], sc.matches[45], sc.matches[69]
+    both = set(before) & set(during) & set(after)
+    assert len(both) >= 35
+    kept = sum(before[v] == during[v] == after[v] for v in both)
+    # all but the vehicles of local-tracker events (here UAV 1's tracker swaps a pair, and UAV 2's,
+    # alone, loses and restarts one track, which gets a fresh id until UAV 1's track is back)
+    assert kept >= len(both) - 4
+    assert run.fused_on[2][45].active_uavs == (2,)  # stale after the 2 s timeout
+    assert run.fused_on[2][69].active_uavs == (1, 2)
+    assert max(sc.duplicates[30 - 10 : 60 - 10]) <= 2  # neither duplicated...
+    assert max(sc.missed[30 - 10 : 60 - 10]) <= 3  # ...nor lost
+    assert np.mean(run.fused_on[2][69].n_members == 2) > 0.9  # fused from both again
+
+
+def test_a_restarted_peer_rejoins_under_the_same_global_ids():
+    # UAV 1 restarts at scan 30 (new boot counter, new local ids, tracks confirmed again ~2 s later)
+    run = _two_uav_run(restart={1: 30})
+    sc = _score(run, run.fused_on[2])
+    before, after = sc.matches[29], sc.matches[69]
+    both = set(before) & set(after)
+    assert len(both) >= 35
+    assert sum(before[v] == after[v] for v in both) >= len(both) - 3
+    last = run.fused_on[2][-1]
+    assert np.mean(last.n_members == 2) > 0.9
+    uav1_ids = last.member_track_id[last.member_uav == 1]
+    assert np.all((uav1_ids >> np.uint64(32)) & np.uint64(0xFFFF) == 1)  # the new boot's tracks
+
+
+def test_asynchronous_uavs_mostly_agree_on_ids():
+    # UAV 2 fuses with UAV 1's batch one scan old, and UAV 1 with UAV 2's one scan old: the inputs
+    # differ, the ids should still agree for nearly every vehicle.
+    truth = simulate_truth(9, 40, 60)
+    scenes = {1: detect(truth, 10, orientation_rad=(-0.2, 0.2)),
+              2: detect(truth, 11, orientation_rad=(np.pi / 2 - 0.2, np.pi / 2 + 0.2))}
+    trackers = {u: Tracker(ids=TrackIdAllocator(uav_id=u)) for u in (1, 2)}
+    fusions = {u: TrackFusion() for u in (1, 2)}
+    prev: dict[int, Tracks] = {}
+    agree = total = 0
+    for s, t in enumerate(truth.t_s):
+        now = {u: trackers[u].step(t, scenes[u].z[s], scenes[u].R[s]) for u in (1, 2)}
+        fa = fusions[1].step(t, {1: now[1], **({2: prev[2]} if 2 in prev else {})})
+        fb = fusions[2].step(t, {2: now[2], **({1: prev[1]} if 1 in prev else {})})
+        prev = now
+        if s >= 10:
+            ma, mb = _ids_by_member(fa), _ids_by_member(fb)
+            # compare the fused id each side gives to UAV 2's current local tracks
+            for i in now[2].track_id.tolist():
+                if i in ma and i in mb:
+                    total += 1
+                    agree += ma[i] == mb[i]
+    assert total > 1500
+    assert agree / total > 0.97
