@@ -1,0 +1,461 @@
+"""The onboard process's configuration: a TOML file (documented field by field in
+``systemd/payload.example.toml``), overridden by command-line flags, validated once at start.
+
+Sections and what reads them::
+
+    [uav]      id, swarm                         keys (payload.keys), track ids, contributor bit
+    [origin]   lat_deg, lon_deg, alt_m           the swarm's ENU origin (DESIGN.md "Local frame")
+    [mavlink]  url, baud, ...                    the autopilot link (payload.adapters.mavlink_link)
+    [pose]     mount, max_gap_s, max_wait_s, ...  the pose buffer (payload.pose_buffer)
+    [zenoh]    mode, listen, connect, scouting   the bus (payload.adapters.zenoh_bus.ZenohSettings)
+    [sensor]   conversion                        detections -> ground measurements (eq. 5-6)
+    [tracker]  TrackerConfig fields              payload.tracking.tracker
+    [fusion]   FusionConfig fields, enabled      payload.tracking.track_fusion
+    [process]  status_interval_s, log_level, state_directory, ...
+
+Every field has a default except ``uav.id`` and ``mavlink.url``; unknown sections and fields are
+refused (a misspelt field would otherwise be silently ignored). A refusal is a :class:`ConfigError`
+(a ValueError) reading ``"<section>.<field>: <value>: <reason>"``, e.g.
+``"uav.id: 0: must be an integer in 1..64"``.
+
+Room for issue 7 (signing, TLS): MAVLink signing will be a ``[mavlink.signing]`` table (key file,
+link id) and Zenoh TLS a ``[zenoh.tls]`` table (CA, certificate, key files) mapped onto
+``ZenohSettings.extra``; both are refused as unknown today, so a config written for a later version
+never runs unsigned by mistake.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from payload.adapters.zenoh_bus import MODES, ZenohSettings, check_endpoint
+from payload.keys import MAX_UAV_ID, MIN_UAV_ID, KeySpaceError, swarm_prefix
+from payload.maths.measurement import METHODS
+from payload.tracking.track_fusion import FusionConfig
+from payload.tracking.tracker import TrackerConfig
+
+__all__ = [
+    "Config",
+    "ConfigError",
+    "FusionSection",
+    "MavlinkSection",
+    "OriginSection",
+    "PoseSection",
+    "ProcessSection",
+    "SensorSection",
+    "UavSection",
+    "ZenohSection",
+    "load_config",
+    "parse_config",
+    "parse_mavlink_url",
+]
+
+LOG_LEVELS = ("debug", "info", "warning", "error")
+MAV_COMP_ID_ONBOARD_COMPUTER = 191
+_URL_NET_RE = re.compile(
+    r"(?P<scheme>udpin|udpout|udp|udpbcast|tcp|tcpin):(?P<host>[^:\s]+):(?P<port>\d{1,5})"
+)
+_URL_SERIAL_RE = re.compile(r"(?:serial:)?(?P<dev>/dev/[A-Za-z0-9_./-]+)(?:[,:](?P<baud>\d{3,7}))?")
+
+
+class ConfigError(ValueError):
+    """A refused configuration value: ``"<field>: <value>: <reason>"``; ``field`` is dotted."""
+
+    def __init__(self, field_name: str, value: object, reason: str):
+        self.field = field_name
+        self.value = value
+        self.reason = reason
+        super().__init__(f"{field_name}: {value!r}: {reason}")
+
+
+# ----------------------------------------------------------------------------- value checks
+
+
+def _number(name: str, v: object, lo: float | None = None, hi: float | None = None, *,
+            lo_open: bool = False, integer: bool = False) -> float | int:
+    kind = "an integer" if integer else "a number"
+    ok_type = isinstance(v, int) if integer else isinstance(v, int | float)
+    if isinstance(v, bool) or not ok_type:
+        raise ConfigError(name, v, f"must be {kind}")
+    if not integer and not math.isfinite(v):
+        raise ConfigError(name, v, "must be finite")
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise ConfigError(name, v, f"must be {'>' if lo_open else '>='} {lo}")
+    if hi is not None and v > hi:
+        raise ConfigError(name, v, f"must be <= {hi}")
+    return int(v) if integer else float(v)
+
+
+def _bool(name: str, v: object) -> bool:
+    if not isinstance(v, bool):
+        raise ConfigError(name, v, "must be true or false")
+    return v
+
+
+def _choice(name: str, v: object, choices: tuple[str, ...]) -> str:
+    if v not in choices:
+        raise ConfigError(name, v, f"must be one of {', '.join(choices)}")
+    return v  # type: ignore[return-value]
+
+
+def _str(name: str, v: object) -> str:
+    if not isinstance(v, str):
+        raise ConfigError(name, v, "must be a string")
+    return v
+
+
+def parse_mavlink_url(url: object, field_name: str = "mavlink.url") -> dict[str, Any]:
+    """Split a MAVLink URL as MAVProxy and pymavlink's ``mavutil`` spell them.
+
+    ``udpin:HOST:PORT`` (listen), ``udpout:HOST:PORT`` (send to), ``udp:`` (= udpin), ``udpbcast:``,
+    ``tcp:HOST:PORT`` (connect), ``tcpin:HOST:PORT`` (listen), or a serial device
+    ``/dev/ttyACM0`` with an optional ``,BAUD`` (also ``serial:/dev/ttyUSB0:57600``).
+    Returns ``{"kind": "udpin"|..|"serial", "host", "port"}`` or ``{"kind": "serial", "device", "baud"}``.
+    """
+    if not isinstance(url, str) or not url:
+        raise ConfigError(field_name, url, "must be a MAVLink URL like 'udpin:127.0.0.1:14550'")
+    m = _URL_NET_RE.fullmatch(url)
+    if m is not None:
+        port = int(m["port"])
+        if not 0 <= port <= 65535 or (port == 0 and m["scheme"] in ("udpout", "tcp", "udpbcast")):
+            raise ConfigError(field_name, url, f"port {port} outside 1..65535")
+        return {"kind": m["scheme"], "host": m["host"], "port": port}
+    m = _URL_SERIAL_RE.fullmatch(url)
+    if m is not None:
+        return {"kind": "serial", "device": m["dev"], "baud": int(m["baud"]) if m["baud"] else None}
+    raise ConfigError(
+        field_name,
+        url,
+        "not a MAVLink URL: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or "
+        "a serial device /dev/ttyXXX[,BAUD]",
+    )
+
+
+# ----------------------------------------------------------------------------- sections
+
+
+@dataclass(frozen=True)
+class UavSection:
+    """``[uav]``: ``id`` 1..64 (keys, track id prefix, contributor bit); ``swarm`` key segment."""
+
+    id: int = 0
+    swarm: str = "groundwatch"
+
+    def __post_init__(self) -> None:
+        _number("uav.id", self.id, MIN_UAV_ID, MAX_UAV_ID, integer=True)
+        try:
+            swarm_prefix(_str("uav.swarm", self.swarm))
+        except KeySpaceError as exc:
+            raise ConfigError("uav.swarm", self.swarm, exc.why) from None
+
+
+@dataclass(frozen=True)
+class OriginSection:
+    """``[origin]``: the swarm's ENU origin, WGS-84 degrees and metres (height above the ellipsoid as
+    the autopilot reports it in GLOBAL_POSITION_INT ``alt``, AMSL in practice)."""
+
+    lat_deg: float = 51.35
+    lon_deg: float = -2.0
+    alt_m: float = 120.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "lat_deg", _number("origin.lat_deg", self.lat_deg, -90.0, 90.0))
+        object.__setattr__(self, "lon_deg", _number("origin.lon_deg", self.lon_deg, -180.0, 180.0))
+        object.__setattr__(self, "alt_m", _number("origin.alt_m", self.alt_m, -1000.0, 1.0e5))
+
+
+@dataclass(frozen=True)
+class MavlinkSection:
+    """``[mavlink]``: the link to this UAV's autopilot (example file for each field)."""
+
+    url: str = ""
+    baud: int = 57600
+    system_id: int = 0
+    autopilot_component_id: int = 1
+    component_id: int = MAV_COMP_ID_ONBOARD_COMPUTER
+    heartbeat_hz: float = 1.0
+    stream_hz: float = 10.0
+    link_timeout_s: float = 3.0
+    statustext_interval_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        parse_mavlink_url(self.url)
+        _number("mavlink.baud", self.baud, 300, 4_000_000, integer=True)
+        _number("mavlink.system_id", self.system_id, 0, 255, integer=True)
+        _number("mavlink.autopilot_component_id", self.autopilot_component_id, 1, 255, integer=True)
+        _number("mavlink.component_id", self.component_id, 1, 255, integer=True)
+        for name, hi in (("heartbeat_hz", 50.0), ("stream_hz", 400.0)):
+            v = _number(f"mavlink.{name}", getattr(self, name), 0.0, hi, lo_open=True)
+            object.__setattr__(self, name, v)
+        for name in ("link_timeout_s", "statustext_interval_s"):
+            object.__setattr__(
+                self, name, _number(f"mavlink.{name}", getattr(self, name), 0.0, 3600.0, lo_open=True)
+            )
+
+    @property
+    def endpoint(self) -> dict[str, Any]:
+        """:func:`parse_mavlink_url` of ``url``."""
+        return parse_mavlink_url(self.url)
+
+
+@dataclass(frozen=True)
+class PoseSection:
+    """``[pose]``: the pose buffer (payload.pose_buffer.PoseBuffer) and when a detection's pose is good.
+
+    ``mount``: ``gimbal`` (vehicle attitude composed with GIMBAL_DEVICE_ATTITUDE_STATUS), ``fixed``
+    (bolted to the airframe at ``mount_q``, body FRD, w x y z) or ``earth`` (earth-stabilised, sensor
+    frame NED: the paper's case); ``lever_arm_frd_m`` sensor position in the body frame (m);
+    ``max_gap_s``: a detection time needs a pose sample of each stream within this on both sides;
+    ``max_extrapolation_s``: how far past the newest sample a pose is extrapolated; ``max_wait_s``: how
+    long (wall clock) a detection newer than the newest pose waits for it before it counts as stale;
+    ``capacity``: samples kept per stream.
+    """
+
+    mount: str = "gimbal"
+    mount_q: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0)
+    lever_arm_frd_m: tuple[float, ...] = (0.0, 0.0, 0.0)
+    max_gap_s: float = 0.5
+    max_extrapolation_s: float = 0.1
+    max_wait_s: float = 0.5
+    capacity: int = 512
+
+    def __post_init__(self) -> None:
+        _choice("pose.mount", self.mount, ("gimbal", "fixed", "earth"))
+        for name, n in (("mount_q", 4), ("lever_arm_frd_m", 3)):
+            v = getattr(self, name)
+            if isinstance(v, str) or not isinstance(v, list | tuple) or len(v) != n:
+                raise ConfigError(f"pose.{name}", v, f"must be a list of {n} numbers")
+            object.__setattr__(self, name, tuple(_number(f"pose.{name}[{i}]", x) for i, x in enumerate(v)))
+        norm = math.sqrt(sum(x * x for x in self.mount_q))
+        if abs(norm - 1.0) > 1e-2:
+            why = f"must be a unit quaternion (norm {norm:.4g})"
+            raise ConfigError("pose.mount_q", list(self.mount_q), why)
+        for name, lo_open in (("max_gap_s", True), ("max_extrapolation_s", False), ("max_wait_s", False)):
+            v = _number(f"pose.{name}", getattr(self, name), 0.0, 60.0, lo_open=lo_open)
+            object.__setattr__(self, name, v)
+        _number("pose.capacity", self.capacity, 2, 1_000_000, integer=True)
+
+
+@dataclass(frozen=True)
+class ZenohSection:
+    """``[zenoh]``: the bus (:class:`~payload.adapters.zenoh_bus.ZenohSettings`)."""
+
+    mode: str = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    gossip_scouting: bool = True
+
+    def __post_init__(self) -> None:
+        _choice("zenoh.mode", self.mode, MODES)
+        for name in ("listen", "connect"):
+            v = getattr(self, name)
+            if isinstance(v, str) or not isinstance(v, list | tuple):
+                why = "must be a list of endpoints like ['tcp/127.0.0.1:7447']"
+                raise ConfigError(f"zenoh.{name}", v, why)
+            object.__setattr__(self, name, tuple(v))
+            for i, ep in enumerate(getattr(self, name)):
+                try:
+                    check_endpoint(f"{name}[{i}]", ep, listen=name == "listen")
+                except ValueError as exc:
+                    raise ConfigError(f"zenoh.{name}[{i}]", ep, _reason(exc)) from None
+        _bool("zenoh.multicast_scouting", self.multicast_scouting)
+        _bool("zenoh.gossip_scouting", self.gossip_scouting)
+        try:
+            self.settings()
+        except ValueError as exc:
+            field_name = str(exc).split("=", 1)[0].removeprefix("zenoh.")
+            raise ConfigError(f"zenoh.{field_name}", getattr(self, field_name, None), _reason(exc)) from None
+
+    def settings(self) -> ZenohSettings:
+        return ZenohSettings(
+            mode=self.mode,  # type: ignore[arg-type]
+            listen=self.listen,
+            connect=self.connect,
+            multicast_scouting=self.multicast_scouting,
+            gossip_scouting=self.gossip_scouting,
+        )
+
+
+@dataclass(frozen=True)
+class SensorSection:
+    """``[sensor]``: ``conversion`` of detections to the ground plane, ``debiased`` or ``linearised``
+    (payload.maths.measurement, eq. 5-6)."""
+
+    conversion: str = "debiased"
+
+    def __post_init__(self) -> None:
+        _choice("sensor.conversion", self.conversion, METHODS)
+
+
+@dataclass(frozen=True)
+class FusionSection:
+    """``[fusion]``: ``enabled`` and ``delay_s`` (fuse at the own scan time minus this, so that every
+    UAV's batch of that scan has arrived and all UAVs fuse the same inputs), plus every
+    :class:`~payload.tracking.track_fusion.FusionConfig` field (``fusion`` holds them)."""
+
+    enabled: bool = True
+    delay_s: float = 0.0
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+
+    def __post_init__(self) -> None:
+        _bool("fusion.enabled", self.enabled)
+        object.__setattr__(self, "delay_s", _number("fusion.delay_s", self.delay_s, 0.0, 60.0))
+
+
+@dataclass(frozen=True)
+class ProcessSection:
+    """``[process]``: ``status_interval_s`` between status lines (wall s); ``log_level``;
+    ``state_directory`` holding the boot counter that keeps track ids unique across restarts
+    (payload.tracking.ids; empty: no file, the boot number then comes from the wall clock)."""
+
+    status_interval_s: float = 10.0
+    log_level: str = "info"
+    state_directory: str = "/var/lib/groundwatch-payload"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(
+            self,
+            "status_interval_s",
+            _number("process.status_interval_s", self.status_interval_s, 0.0, 86400.0, lo_open=True),
+        )
+        _choice("process.log_level", self.log_level, LOG_LEVELS)
+        _str("process.state_directory", self.state_directory)
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration (module doc); build with :func:`load_config` or :func:`parse_config`."""
+
+    uav: UavSection
+    mavlink: MavlinkSection
+    origin: OriginSection = field(default_factory=OriginSection)
+    pose: PoseSection = field(default_factory=PoseSection)
+    zenoh: ZenohSection = field(default_factory=ZenohSection)
+    sensor: SensorSection = field(default_factory=SensorSection)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    fusion: FusionSection = field(default_factory=FusionSection)
+    process: ProcessSection = field(default_factory=ProcessSection)
+
+    @property
+    def state_path(self) -> Path | None:
+        return Path(self.process.state_directory) if self.process.state_directory else None
+
+
+# ----------------------------------------------------------------------------- parsing
+
+_SECTIONS: dict[str, type] = {
+    "uav": UavSection,
+    "origin": OriginSection,
+    "mavlink": MavlinkSection,
+    "pose": PoseSection,
+    "zenoh": ZenohSection,
+    "sensor": SensorSection,
+    "tracker": TrackerConfig,
+    "fusion": FusionSection,
+    "process": ProcessSection,
+}
+_REQUIRED = (("uav", "id"), ("mavlink", "url"))
+
+
+def _reason(exc: Exception) -> str:
+    """The reason part of a ValueError of another module (``"X.f=v: reason"`` -> ``"reason"``)."""
+    text = str(exc)
+    head, sep, tail = text.partition(": ")
+    return tail if sep and "=" in head else text
+
+
+def _field_names(cls: type) -> list[str]:
+    return [f.name for f in dataclasses.fields(cls) if f.init and not f.name.startswith("_")]
+
+
+def _build(section: str, cls: type, table: Mapping[str, Any]) -> Any:
+    if not isinstance(table, Mapping):
+        raise ConfigError(section, table, "must be a table ([section])")
+    table = dict(table)
+    own_names = ["enabled", "delay_s"] if cls is FusionSection else []
+    names = own_names + _field_names(FusionConfig if cls is FusionSection else cls)
+    for key in table:
+        if key not in names:
+            known = ", ".join(sorted(names))
+            raise ConfigError(f"{section}.{key}", table[key], f"unknown field (known: {known})")
+    if cls is FusionSection:
+        own = {k: table.pop(k) for k in ("enabled", "delay_s") if k in table}
+        return FusionSection(**own, fusion=_build_foreign("fusion", FusionConfig, table))
+    if cls in (TrackerConfig,):
+        return _build_foreign(section, cls, table)
+    return cls(**table)
+
+
+def _build_foreign(section: str, cls: type, table: dict[str, Any]) -> Any:
+    """Build another module's config dataclass, re-raising its ValueError as ConfigError."""
+    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    for key, value in table.items():
+        d = defaults[key]
+        # TOML has no None: keep the dataclass's own checks, but refuse a type change early
+        if isinstance(d, float) and isinstance(value, int) and not isinstance(value, bool):
+            table[key] = float(value)
+        elif d is not None and not isinstance(value, type(d)):
+            raise ConfigError(f"{section}.{key}", value, f"must be of type {type(d).__name__}")
+    try:
+        return cls(**table)
+    except ValueError as exc:
+        text = str(exc)
+        head = text.split(":", 1)[0]
+        key = head.split("=", 1)[0].rsplit(".", 1)[-1]
+        return _raise(f"{section}.{key}", table.get(key), _reason(exc))
+
+
+def _raise(field_name: str, value: object, reason: str):
+    raise ConfigError(field_name, value, reason)
+
+
+def parse_config(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> Config:
+    """A :class:`Config` from a parsed TOML table and ``overrides`` ``{"section.field": value}``
+    (command-line flags; they win). Raises :class:`ConfigError` naming the first bad field."""
+    if not isinstance(data, Mapping):
+        raise ConfigError("config", data, "must be a table")
+    tables: dict[str, dict[str, Any]] = {}
+    for name, table in data.items():
+        if name not in _SECTIONS:
+            raise ConfigError(name, table, f"unknown section (known: {', '.join(_SECTIONS)})")
+        if not isinstance(table, Mapping):
+            raise ConfigError(name, table, "must be a table ([section])")
+        tables[name] = dict(table)
+    for dotted, value in (overrides or {}).items():
+        section, _, key = dotted.partition(".")
+        if section not in _SECTIONS or not key:
+            raise ConfigError(dotted, value, "not a section.field")
+        tables.setdefault(section, {})[key] = value
+    for section, key in _REQUIRED:
+        if key not in tables.get(section, {}):
+            raise ConfigError(f"{section}.{key}", None, "required (no default)")
+    built = {name: _build(name, cls, tables.get(name, {})) for name, cls in _SECTIONS.items()}
+    return Config(**built)
+
+
+def load_config(path: str | Path | None, overrides: Mapping[str, Any] | None = None) -> Config:
+    """Read the TOML file at ``path`` (None: flags only) and apply ``overrides`` (:func:`parse_config`).
+
+    Raises :class:`ConfigError`: file unreadable (field ``config``), TOML syntax (with its line), or a
+    bad field.
+    """
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError("config", str(p), f"cannot be read ({exc})") from None
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError("config", str(p), f"not valid TOML ({exc})") from None
+    return parse_config(data, overrides)
