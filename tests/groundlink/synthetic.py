@@ -132,10 +132,12 @@ def smoothed_estimate(
     rng: np.random.Generator | None,
     sigma_m: float = 1.3,
     alpha: float = 0.6,
+    smooth: bool = True,
 ) -> Estimate:
     """Observe the truth positions with white noise and run a Singer Kalman filter + RTS smoother.
 
     ``rng=None`` adds no noise (the smoother's mean response to the truth, with the gains of sigma_meas).
+    ``smooth=False`` returns the forward (Kalman) estimates instead.
     """
     t = truth.t_s
     T = float(np.median(np.diff(t)))
@@ -162,7 +164,7 @@ def smoothed_estimate(
         P[k] = (np.eye(6) - G @ H) @ Pp[k]
     xs = x.copy()
     Ps = P.copy()
-    for k in range(K - 2, 1, -1):
+    for k in range(K - 2, 1, -1) if smooth else ():
         C = P[k] @ F.T @ np.linalg.inv(Pp[k + 1])
         xs[:, k] = x[:, k] + (xs[:, k + 1] - x[:, k] @ F.T) @ C.T
         Ps[k] = P[k] + C @ (Ps[k + 1] - Pp[k + 1]) @ C.T
