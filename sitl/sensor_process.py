@@ -202,13 +202,16 @@ def canonical_spherical(
     range_m: np.ndarray, azimuth_rad: np.ndarray, elevation_rad: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The same directions with elevation in [-pi/2, pi/2] and azimuth in (-pi, pi], each (n,): noise
-    can push an elevation past the pole (el -> +-pi - el, az -> az + pi)."""
+    can push an elevation past the pole (el -> +-pi - el, az -> az + pi). Values already inside are kept bit
+    for bit."""
     el = np.asarray(elevation_rad, dtype=float)
     az = np.asarray(azimuth_rad, dtype=float)
+    bad_el = np.abs(el) > math.pi / 2
     el_w = wrap_angle(el)
-    over = np.abs(el_w) > math.pi / 2
-    el_c = np.where(over, np.sign(el_w) * math.pi - el_w, el_w)
-    az_c = wrap_angle(np.where(over, az + math.pi, az))
+    over = bad_el & (np.abs(el_w) > math.pi / 2)
+    el_c = np.where(bad_el, np.where(over, np.sign(el_w) * math.pi - el_w, el_w), el)
+    az_f = np.where(over, az + math.pi, az)
+    az_c = np.where((az_f > math.pi) | (az_f <= -math.pi), wrap_angle(az_f), az_f)
     return np.asarray(range_m, dtype=float), az_c, el_c
 
 
