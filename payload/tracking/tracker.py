@@ -18,16 +18,18 @@ A scan:
    ``confirm_n``; the three detections that started it count).
 5. **Delete** a tentative track after ``tentative_max_misses`` consecutive misses or when its first
    ``N`` scans passed without confirmation; a confirmed track after ``confirmed_max_misses`` consecutive
-   misses or when its position standard deviation (sqrt of the largest eigenvalue of ``H P H^T``)
-   exceeds ``max_position_std_m``.
+   misses, when fewer than ``keep_m`` of its last ``keep_n`` scans had a detection, or when its
+   position standard deviation (sqrt of the largest eigenvalue of ``H P H^T``) exceeds
+   ``max_position_std_m``.
 6. **Initiate** from measurements no track took (and that lie outside the ``init_exclusion_d2``
    Mahalanobis neighbourhood of every track): three-point initiation (eq. 7). A measurement first
    starts a one-point candidate; a later measurement within reach of it (distance at most
    ``max_speed_mps * dt`` plus ``n`` sigma of the two noises) makes it a two-point candidate; a third
    measurement that passes a chi-square gate around the constant-velocity extrapolation of the two
    (noise of the three points plus an unknown acceleration of standard deviation
-   ``max_accel_mps2 / 2``) starts a tentative track. Candidates that find no measurement at a scan are
-   dropped. The new track's state is the kinematics of the three points (:func:`initial_state`, eq. 7
+   ``max_accel_mps2 / 2``) starts a tentative track. A candidate may wait ``init_max_misses`` scans
+   without a measurement (a missed detection), then it is dropped. The new track's state is the
+   kinematics of the three points (:func:`initial_state`, eq. 7
    text; divided differences when the spacing is uneven) and its covariance is eq. 7 generalised to
    a full measurement covariance: with the state a linear map ``L`` (3 x 3 per axis) of the three
    positions, ``P(0) = sum_k (L_k L_k^T) kron R_k``, which is exactly eq. 7's
@@ -107,8 +109,18 @@ class TrackerConfig:
             (:func:`condition_on_acceleration_prior`): eq. 7's acceleration from three noisy points has
             a standard deviation of ``sqrt(6) sigma_x / T^2`` (49 m/s^2 at 5 m, 0.5 s), which sends young
             tracks astray at the first miss; the prior fixes that (fewer lost tracks and id switches).
+        init_max_misses: scans without a point a candidate may wait before it is dropped (0: the
+            three points must come from consecutive scans).
         init_exclusion_d2: a measurement within this squared Mahalanobis distance of a track does not
-            start candidates (None: the track gate itself).
+            start candidates (None: the track gate itself). Small (2.0, about 1.4 sigma) by default: a
+            measurement a track did not take is almost always another vehicle's, and in town traffic
+            the gate (up to ~35 m across with 10 m range noise) would hide vehicles near tracked ones;
+            measured on bench.tracker's traffic, 2.0 misses 3-5x fewer vehicles for a few more
+            short-lived false tracks.
+        keep_m, keep_n: a confirmed track is also deleted when fewer than ``keep_m`` of its last
+            ``keep_n`` scans had a detection (0 disables): it catches tracks that live on stray
+            detections of a neighbour. Lower it for detection probabilities below ~0.7 (at pd 0.9 a
+            true track fails it with probability ~1e-5 a scan).
         max_tracks: hard cap on tracks (new ones beyond it are not started).
         max_dt_s: a gap between scans longer than this is refused (s).
         dt_cache_size: number of ``dt`` values whose ``F`` and ``Q`` are kept.
@@ -121,12 +133,15 @@ class TrackerConfig:
     confirm_n: int = 5
     tentative_max_misses: int = 2
     confirmed_max_misses: int = 6
+    keep_m: int = 3
+    keep_n: int = 8
     max_position_std_m: float = 60.0
     max_speed_mps: float = 40.0
     max_accel_mps2: float = 6.0
     init_gate_probability: float = 0.997
-    init_exclusion_d2: float | None = None
+    init_exclusion_d2: float | None = 2.0
     init_accel_prior: bool = True
+    init_max_misses: int = 1
     max_tracks: int = 20_000
     max_dt_s: float = 60.0
     dt_cache_size: int = 64
@@ -151,6 +166,9 @@ class TrackerConfig:
         count("confirm_n", 1, _HIST_BITS)
         count("confirm_m", 1, self.confirm_n)
         count("tentative_max_misses", 1, 1000)
+        count("init_max_misses", 0, 10)
+        count("keep_n", 1, _HIST_BITS)
+        count("keep_m", 0, self.keep_n)
         count("confirmed_max_misses", 1, 100_000)
         count("max_tracks", 1, 10_000_000)
         count("dt_cache_size", 1, 100_000)
@@ -277,6 +295,7 @@ class Tracker:
         self._init_gate = gate_threshold(c.init_gate_probability)
         self._excl = self._gate if c.init_exclusion_d2 is None else float(c.init_exclusion_d2)
         self._confirm_mask = np.uint32((1 << c.confirm_n) - 1)
+        self._keep_mask = np.uint32((1 << c.keep_n) - 1)
         self._fq_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self.t_s: float | None = None
         # tracks
@@ -290,10 +309,9 @@ class Tracker:
         self._n_upd = np.empty(0, np.int64)
         self._t_upd = np.empty(0)
         self._t_birth = np.empty(0)
-        # one-point candidates: z (a, 2), R (a, 2, 2), t (a,)
-        self._c1 = (np.empty((0, 2)), np.empty((0, 2, 2)), np.empty(0))
-        # two-point candidates: z (b, 2, 2), R (b, 2, 2, 2), t (b, 2), oldest first
-        self._c2 = (np.empty((0, 2, 2)), np.empty((0, 2, 2, 2)), np.empty((0, 2)))
+        # one- and two-point initiation candidates
+        self._c1 = _Candidates.empty(1)
+        self._c2 = _Candidates.empty(2)
         # counters (for the process's status line)
         self.counters = {"scans": 0, "detections": 0, "tracks_started": 0, "tracks_confirmed": 0,
                          "tracks_deleted": 0, "candidates_started": 0}
@@ -306,7 +324,7 @@ class Tracker:
     @property
     def n_candidates(self) -> int:
         """One- and two-point initiation candidates held."""
-        return int(self._c1[2].shape[0] + self._c2[2].shape[0])
+        return len(self._c1) + len(self._c2)
 
     def step(self, t_s: float, z: np.ndarray, R: np.ndarray) -> Tracks:
         """Advance to scan time ``t_s`` with measurements ``z`` (k, 2) ENU m and covariances ``R`` (k, 2, 2).
@@ -361,6 +379,8 @@ class Tracker:
         drop = tent & ((self._misses >= c.tentative_max_misses) | (self._scans >= c.confirm_n))
         std2 = lambda_max_2x2(C)
         lost = (self._misses >= c.confirmed_max_misses) | (std2 > c.max_position_std_m**2)
+        if c.keep_m:
+            lost |= (self._scans >= c.keep_n) & (np.bitwise_count(self._hist & self._keep_mask) < c.keep_m)
         drop |= self._confirmed & lost
         if drop.any():
             self.counters["tracks_deleted"] += int(drop.sum())
@@ -446,85 +466,139 @@ class Tracker:
         c = self.config
         free = np.ones(z.shape[0], bool)
         sR = lambda_max_2x2(R) if z.shape[0] else np.empty(0)
+        c1, c2 = self._c1, self._c2
+        grow2 = np.zeros(len(c2), bool)
+        grow1 = np.zeros(len(c1), bool)
+        new_tracks = None
 
         # two-point candidates + a third point -> tentative tracks
-        z2, R2, t2 = self._c2
-        new_tracks = None
-        if t2.shape[0] and z.shape[0] and dt > 0.0:
-            h1 = t2[:, 1] - t2[:, 0]
-            h = t_s - t2[:, 1]
+        if len(c2) and z.shape[0] and dt > 0.0:
+            h1 = c2.t[:, 1] - c2.t[:, 0]
+            h = t_s - c2.t[:, 1]
             r = (h / h1)[:, None]
-            pred = z2[:, 1] + (z2[:, 1] - z2[:, 0]) * r
+            pred = c2.z[:, 1] + (c2.z[:, 1] - c2.z[:, 0]) * r
             r2 = r[:, :, None]
-            noise = (1.0 + r2) ** 2 * R2[:, 1] + r2**2 * R2[:, 0]
+            noise = (1.0 + r2) ** 2 * c2.R[:, 1] + r2**2 * c2.R[:, 0]
             acc_sd = 0.5 * c.max_accel_mps2 * 0.5 * h * (h + h1)
             noise[:, 0, 0] += acc_sd**2
             noise[:, 1, 1] += acc_sd**2
             a = associate(pred, noise, z, R, self._init_gate)
             if a.track_idx.size:
-                ci, mj = a.track_idx, a.meas_idx
-                z3 = np.concatenate([z2[ci], z[mj][:, None, :]], axis=1)
-                R3 = np.concatenate([R2[ci], R[mj][:, None]], axis=1)
-                t3 = np.concatenate([t2[ci], np.full((ci.size, 1), t_s)], axis=1)
-                new_tracks = (z3, R3, t3)
-                free[mj] = False
+                new_tracks = c2.extended(a.track_idx, z[a.meas_idx], R[a.meas_idx], t_s)
+                grow2[a.track_idx] = True
+                free[a.meas_idx] = False
 
         # one-point candidates + a second point -> two-point candidates
-        z1, R1, t1 = self._c1
-        new_c2 = (np.empty((0, 2, 2)), np.empty((0, 2, 2, 2)), np.empty((0, 2)))
         idx = np.flatnonzero(free)
-        if t1.shape[0] and idx.size and dt > 0.0:
-            h = t_s - t1
-            n_sig2 = self._init_gate
+        new_c2 = None
+        if len(c1) and idx.size and dt > 0.0:
+            h = t_s - c1.t[:, 0]
+            g = self._init_gate
             reach = c.max_speed_mps * h
-            # |z - z1| <= reach + sqrt(gamma (lmax R1 + lmax R)) is implied by the radius test below
-            # with r = reach + sqrt(gamma lmax R1) and s = sqrt(gamma lmax R), then checked exactly.
-            s1 = lambda_max_2x2(R1)
-            ci, mj = candidate_pairs(z1, reach + np.sqrt(n_sig2 * s1), z[idx], np.sqrt(n_sig2 * sR[idx]))
+            # pre-gate on radii r = reach + sqrt(g lmax R1), s = sqrt(g lmax R), then the exact test
+            # |z - z1| <= reach + sqrt(g (lmax R1 + lmax R)).
+            s1 = lambda_max_2x2(c1.R[:, 0])
+            ci, mj = candidate_pairs(c1.z[:, 0], reach + np.sqrt(g * s1), z[idx], np.sqrt(g * sR[idx]))
             if ci.size:
                 mk = idx[mj]
-                dist = np.sqrt(np.sum((z[mk] - z1[ci]) ** 2, axis=1))
-                bound = reach[ci] + np.sqrt(n_sig2 * (s1[ci] + sR[mk]))
+                dist = np.sqrt(np.sum((z[mk] - c1.z[ci, 0]) ** 2, axis=1))
+                bound = reach[ci] + np.sqrt(g * (s1[ci] + sR[mk]))
                 ok = dist <= bound
-                ci, mk, dist, bound = ci[ok], mk[ok], dist[ok], bound[ok]
-                # cost: distance beyond the noise allowance, relative to the reach (nearest wins).
-                cost = (dist / bound) ** 2
-                asg = assign(t1.shape[0], z.shape[0], ci, mk, cost, miss_cost=1.0 + 1e-9)
+                ci, mk, cost = ci[ok], mk[ok], (dist[ok] / bound[ok]) ** 2  # nearest (relative) wins
+                asg = assign(len(c1), z.shape[0], ci, mk, cost, miss_cost=1.0 + 1e-9)
                 ci, mk = asg.track_idx, asg.meas_idx
-                new_c2 = (
-                    np.stack([z1[ci], z[mk]], axis=1),
-                    np.stack([R1[ci], R[mk]], axis=1),
-                    np.stack([t1[ci], np.full(ci.size, t_s)], axis=1),
-                )
+                new_c2 = c1.extended(ci, z[mk], R[mk], t_s)
+                grow1[ci] = True
                 free[mk] = False
-        self._c2 = new_c2
 
-        # the rest start one-point candidates
+        # candidates that found nothing wait up to init_max_misses scans; the rest start one-point ones
+        kept2 = c2.missed(~grow2, c.init_max_misses)
+        kept1 = c1.missed(~grow1, c.init_max_misses)
         f = np.flatnonzero(free)
-        self._c1 = (z[f], R[f], np.full(f.size, t_s))
+        fresh = _Candidates.start(z[f], R[f], t_s)
+        self._c2 = _Candidates.concat([kept2] + ([new_c2] if new_c2 is not None else []), 2)
+        self._c1 = _Candidates.concat([kept1, fresh], 1)
         self.counters["candidates_started"] += int(f.size)
-
         if new_tracks is not None:
-            self._add_tracks(t_s, *new_tracks)
+            self._add_tracks(t_s, new_tracks)
 
-    def _add_tracks(self, t_s: float, z3: np.ndarray, R3: np.ndarray, t3: np.ndarray) -> None:
+    def _add_tracks(self, t_s: float, born: _Candidates) -> None:
         room = self.config.max_tracks - len(self)
         if room <= 0:
             return
-        z3, R3, t3 = z3[:room], R3[:room], t3[:room]
-        m = z3.shape[0]
-        x0 = initial_state_uneven(z3, t3)
-        P0 = initial_covariance_full(R3, t3)
+        born = born.take(np.arange(min(room, len(born))))
+        m = len(born)
+        x0 = initial_state_uneven(born.z, born.t)
+        P0 = initial_covariance_full(born.R, born.t)
         if self.config.init_accel_prior:
             x0, P0 = condition_on_acceleration_prior(x0, P0, self.config.sigma_m)
         self._x = np.concatenate([self._x, x0])
         self._P = np.concatenate([self._P, P0])
         self._id = np.concatenate([self._id, self.ids.allocate(m)])
         self._confirmed = np.concatenate([self._confirmed, np.zeros(m, bool)])
-        self._hist = np.concatenate([self._hist, np.full(m, 0b111, np.uint32)])
-        self._scans = np.concatenate([self._scans, np.full(m, 3, np.int64)])
+        self._hist = np.concatenate([self._hist, born.hist])
+        self._scans = np.concatenate([self._scans, born.scans])
         self._misses = np.concatenate([self._misses, np.zeros(m, np.int64)])
         self._n_upd = np.concatenate([self._n_upd, np.full(m, 3, np.int64)])
         self._t_upd = np.concatenate([self._t_upd, np.full(m, t_s)])
-        self._t_birth = np.concatenate([self._t_birth, t3[:, 0]])
+        self._t_birth = np.concatenate([self._t_birth, born.t[:, 0]])
         self.counters["tracks_started"] += m
+
+
+@dataclass(frozen=True)
+class _Candidates:
+    """Initiation candidates with ``p`` points each: z (c, p, 2), R (c, p, 2, 2), t (c, p) oldest first;
+    hist (c,) uint32 detection history (bit 0 the latest scan), scans (c,) scans since the first
+    point, misses (c,) consecutive scans without a point."""
+
+    z: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    hist: np.ndarray
+    scans: np.ndarray
+    misses: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    @staticmethod
+    def empty(p: int) -> _Candidates:
+        return _Candidates(np.empty((0, p, 2)), np.empty((0, p, 2, 2)), np.empty((0, p)),
+                           np.empty(0, np.uint32), np.empty(0, np.int64), np.empty(0, np.int64))
+
+    @staticmethod
+    def start(z: np.ndarray, R: np.ndarray, t_s: float) -> _Candidates:
+        k = z.shape[0]
+        return _Candidates(z[:, None], R[:, None], np.full((k, 1), t_s), np.ones(k, np.uint32),
+                           np.ones(k, np.int64), np.zeros(k, np.int64))
+
+    @staticmethod
+    def concat(parts: list[_Candidates], p: int) -> _Candidates:
+        parts = [q for q in parts if len(q)]
+        if not parts:
+            return _Candidates.empty(p)
+        if len(parts) == 1:
+            return parts[0]
+        return _Candidates(*(np.concatenate([getattr(q, f.name) for q in parts])
+                             for f in dataclasses.fields(_Candidates)))
+
+    def take(self, sel: np.ndarray) -> _Candidates:
+        return _Candidates(*(getattr(self, f.name)[sel] for f in dataclasses.fields(_Candidates)))
+
+    def extended(self, sel: np.ndarray, z: np.ndarray, R: np.ndarray, t_s: float) -> _Candidates:
+        """Candidates ``sel`` with one more point (z (m, 2), R (m, 2, 2) at ``t_s``)."""
+        q = self.take(sel)
+        return _Candidates(
+            np.concatenate([q.z, z[:, None]], axis=1),
+            np.concatenate([q.R, R[:, None]], axis=1),
+            np.concatenate([q.t, np.full((len(q), 1), t_s)], axis=1),
+            (q.hist << np.uint32(1)) | np.uint32(1),
+            q.scans + 1,
+            np.zeros(len(q), np.int64),
+        )
+
+    def missed(self, sel: np.ndarray, max_misses: int) -> _Candidates:
+        """Candidates ``sel`` after a scan without a point, those within ``max_misses`` misses."""
+        q = self.take(sel)
+        q = _Candidates(q.z, q.R, q.t, q.hist << np.uint32(1), q.scans + 1, q.misses + 1)
+        return q.take(q.misses <= max_misses)
