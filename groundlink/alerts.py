@@ -50,6 +50,7 @@ __all__ = [
     "AssembledText",
     "RaisedBehaviour",
     "RepeatFilter",
+    "SendResult",
     "StatusTextAssembler",
     "StatusTextChunk",
     "StatusTextIds",
@@ -191,6 +192,14 @@ def parse_alert_text(text: str) -> AlertText | None:
     if abs(lat) > 90.0 or abs(lon) > 180.0:
         return None
     return AlertText(level, SEVERITY_BY_LEVEL[level], m["track"], m["behaviour"], lat, lon)
+
+
+@dataclass(frozen=True)
+class SendResult:
+    """What one sender did with an alert: ``delivered`` link names, ``failed`` (link, reason) pairs."""
+
+    delivered: tuple[str, ...] = ()
+    failed: tuple[tuple[str, str], ...] = ()
 
 
 # --- chunking ------------------------------------------------------------------------------------
