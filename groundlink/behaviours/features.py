@@ -122,11 +122,16 @@ def compute(name: str, kin: Kinematics, window: int, params: FeatureParams = Fea
     if name == "closest_return_m":
         path = np.cumsum(step)
         out = np.full(K, np.inf)
-        for kk in range(K):
-            j = np.arange(start[kk], kk + 1)
-            far = path[kk] - path[j] >= params.return_path_m
-            if far.any():
-                out[kk] = float(np.hypot(*(xy[j[far]] - xy[kk]).T).min())
+        block = max(1, 2**20 // window)
+        lags = np.arange(window)
+        for k0 in range(0, K, block):
+            kk = np.arange(k0, min(K, k0 + block))
+            j = kk[:, None] - lags[None, :]  # (b, window): j = k, k-1, ..., k-window+1
+            valid = j >= 0
+            jc = np.where(valid, j, 0)
+            far = valid & (path[kk][:, None] - path[jc] >= params.return_path_m)
+            d = np.hypot(xy[jc, 0] - xy[kk, 0][:, None], xy[jc, 1] - xy[kk, 1][:, None])
+            out[kk] = np.where(far, d, np.inf).min(axis=1)
         return out
     c1 = np.concatenate([zero, np.cumsum(speed)])
     c2 = np.concatenate([zero, np.cumsum(speed**2)])

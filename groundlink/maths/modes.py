@@ -35,6 +35,7 @@ profile's fallback standard deviations). In order:
 from __future__ import annotations
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 from groundlink.maths.approximation import WindowFit, window_fit
 from groundlink.maths.lateral import lateral_displacement
@@ -187,10 +188,11 @@ def _check_state_inputs(K: int, states, covs) -> tuple[np.ndarray | None, np.nda
 
 def _trailing_min(x: np.ndarray, n: int) -> np.ndarray:
     """min of x[max(0, k - n + 1) .. k] for every k."""
-    out = np.empty_like(x)
-    for k in range(x.shape[0]):
-        out[k] = x[max(0, k - n + 1) : k + 1].min()
-    return out
+    x = np.asarray(x, dtype=float)
+    if x.size == 0:
+        return x.copy()
+    padded = np.concatenate([np.full(n - 1, np.inf), x])
+    return sliding_window_view(padded, n).min(axis=1)
 
 
 def lane_change_runs(
