@@ -30,6 +30,11 @@ profile's fallback standard deviations). In order:
 - else forward modes from the *significant* forward acceleration over ``forward.window_samples``
   (|a_f| > max(deadband, sigma * std)): + then - is 6, - then + is 3, only + or none is 4
   ("ahead": the paper has no steady mode), only - is 5.
+
+Lags: every decision looks back (the mode at k describes the trailing windows ending at k, so a lane
+change shows about half a lateral window, ~8 s, after its middle); the lane-change peak and side-lobe
+tests also look ahead, so the mode at sample k is final only once :func:`decision_lag_samples` later
+samples have been classified (0 for the paper method). A live caller classifies with that lag.
 """
 
 from __future__ import annotations
@@ -195,6 +200,19 @@ def _trailing_min(x: np.ndarray, n: int) -> np.ndarray:
     return sliding_window_view(padded, n).min(axis=1)
 
 
+def _sidelobe_window(profile) -> int:
+    """Side lobes lie within half a lateral window of their main lobe."""
+    return profile.lane_change.window_samples // 2 + 1
+
+
+def decision_lag_samples(profile) -> int:
+    """How many later samples the mode of a sample depends on (see the module docstring)."""
+    if profile.method == "paper":
+        return 0
+    radius = profile.lane_change.peak_radius_samples
+    return max(radius, _sidelobe_window(profile)) + radius
+
+
 def lane_change_runs(
     offset_m: np.ndarray,
     z: np.ndarray,
@@ -309,8 +327,8 @@ def _classify_significance(t, p, profile, states, covs) -> np.ndarray:
     straight = bend <= np.radians(lc.max_heading_change_deg)
     gate = straight & (min_speed_lc >= lc.min_speed_mps) & ~recent_turn
     lane = lane_change_runs(np.nan_to_num(evidence.offset_m), np.nan_to_num(evidence.z), gate,
-                            lc.min_offset_m, lc.z_on, lc.z_off, lc.peak_radius_samples, lc.window_samples,
-                            lc.sidelobe_ratio)
+                            lc.min_offset_m, lc.z_on, lc.z_off, lc.peak_radius_samples,
+                            _sidelobe_window(profile), lc.sidelobe_ratio)
     modes[lane > 0] = LEFT_LANE_CHANGE
     modes[lane < 0] = RIGHT_LANE_CHANGE
 

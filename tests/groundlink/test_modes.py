@@ -216,3 +216,18 @@ def test_classify_refuses_bad_shapes():
         classify(t, np.zeros((10, 2)), DEFAULT, states=np.zeros((10, 6)), covs=np.zeros((10, 2, 2)))
     with pytest.raises(ValueError, match="expected"):
         classify(t, np.zeros((9, 2)), PAPER)
+
+
+def test_decision_lag_bounds_how_far_ahead_a_mode_looks():
+    from groundlink.maths.modes import decision_lag_samples
+
+    assert decision_lag_samples(PAPER) == 0
+    lag = decision_lag_samples(DEFAULT)
+    rng = np.random.default_rng(3)
+    t = np.arange(0, 60, DT)
+    tr = road_truth(t, 10.0, lane_changes=[(20, 4.0, 3.5), (34, 4.0, -3.5)], heading_rad=0.5)
+    est = smoothed_estimate(tr, 1.0, rng)
+    full = classify(t, est.xy[0], DEFAULT, est.state[0], est.cov)
+    for cut in (50, 70, 90):  # classify a prefix: modes older than the lag must not change
+        part = classify(t[:cut], est.xy[0, :cut], DEFAULT, est.state[0, :cut], est.cov[:cut])
+        assert (part[: cut - lag] == full[: cut - lag]).all()
