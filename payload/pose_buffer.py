@@ -71,6 +71,9 @@ class _Ring:
     def newest_s(self) -> float | None:
         return float(self._t[self._end - 1]) if self._end > self._start else None
 
+    def oldest_s(self) -> float | None:
+        return float(self._t[self._start]) if self._end > self._start else None
+
     def append(self, t_s: float, row: np.ndarray) -> str | None:
         """Add one sample; returns ``"time_backwards"`` / ``"duplicate_time"`` if not newer than the last."""
         last = self.newest_s()
@@ -293,6 +296,11 @@ class PoseBuffer:
         """Time of the newest sample of each stream (None if empty)."""
         with self._lock:
             return {k: r.newest_s() for k, r in self._rings.items()}
+
+    def oldest_s(self) -> dict[str, float | None]:
+        """Time of the oldest sample held of each stream (None if empty)."""
+        with self._lock:
+            return {k: r.oldest_s() for k, r in self._rings.items()}
 
     def sample_counts(self) -> dict[str, int]:
         """Samples held per stream."""

@@ -222,6 +222,8 @@ def test_ring_keeps_the_newest_samples_in_order() -> None:
     for t in ts:
         buf.add_position_enu(float(t), np.array([t, 2 * t, 3.0]))
     assert buf.sample_counts()["position"] == 8
+    assert buf.oldest_s()["position"] == pytest.approx(4.2)
+    assert buf.newest_s()["position"] == pytest.approx(4.9)
     tq = np.array([4.25, 4.55, 4.9, 4.95])
     out = buf.lookup(tq)
     assert out.ok.all()
