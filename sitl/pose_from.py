@@ -37,6 +37,7 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 
 import sitl._mavlink2  # noqa: F401  -- MAVLink 2 before pymavlink is imported
 
@@ -128,6 +129,7 @@ class MavlinkPoseSource:
         max_gap_s: float = 1.0,
         keep_s: float = 60.0,
         need_unix_time: bool = False,
+        wall: Callable[[], float] = time.monotonic,
     ):
         if not isinstance(url, str) or ":" not in url:
             raise ValueError(f"pose_from={url!r}: must be a mavutil URL such as tcp:127.0.0.1:5760")
@@ -152,6 +154,7 @@ class MavlinkPoseSource:
         self.gimbal_grace_s = float(gimbal_grace_s)
         self.max_gap_s = float(max_gap_s)
         self.need_unix_time = bool(need_unix_time)
+        self._wall = wall
         self._virtual = Gimbal(fallback_pointing, max_rate_rps=None)
         self._lock = threading.Lock()
         self._pos = _Stream(keep_s)
@@ -242,7 +245,7 @@ class MavlinkPoseSource:
     def _grace_over(self) -> bool:
         return (
             self._first_pos_wall is not None
-            and time.monotonic() - self._first_pos_wall >= self.gimbal_grace_s
+            and self._wall() - self._first_pos_wall >= self.gimbal_grace_s
         )
 
     def _ready_until(self) -> float:
@@ -409,7 +412,7 @@ class MavlinkPoseSource:
         pos = self.origin.geodetic_to_enu(lat, lon, alt)
         vel = np.array([msg.vy, msg.vx, -msg.vz], dtype=float) / 100.0
         if self._first_pos_wall is None:
-            self._first_pos_wall = time.monotonic()
+            self._first_pos_wall = self._wall()
         self._add(self._pos, msg.time_boot_ms / 1e3, (pos, vel), "positions")
 
     def _add(self, stream: _Stream, t_s: float, value, counter: str) -> None:
