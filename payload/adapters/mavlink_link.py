@@ -34,8 +34,8 @@ The adapter between the autopilot and the pose buffer (DESIGN.md "MAVLink identi
   50), at a bounded rate: a token bucket of ``statustext_burst`` frames refilled at
   ``statustext_rate_hz`` frames/s, a text waiting (bounded queue) until all its chunks may go.
 - **Liveness** by the wall clock only: no autopilot heartbeat for ``heartbeat_timeout_s`` is a lost
-  link (``link_lost``); TCP is closed and re-connected every ``reconnect_interval_s``, UDP keeps
-  its socket and resumes when heartbeats return.
+  link (``link_lost``); TCP and serial are closed and opened again every ``reconnect_interval_s``,
+  UDP keeps its socket and resumes when heartbeats return.
 
 Run :meth:`MavlinkLink.poll` from the process loop (never blocks beyond a TCP connect), or
 :meth:`MavlinkLink.start` a thread that polls. :meth:`MavlinkLink.send_statustext` may be called
@@ -110,6 +110,7 @@ _FLAVOURS = MappingProxyType(
 )
 POSITION_SOURCES = ("global", "local")
 URL_KINDS = ("tcp", "udpin", "udpout", "serial")
+_REOPENED = ("tcp", "serial")  # closed and opened again on loss; UDP keeps its socket
 
 
 # --- URLs and connections ------------------------------------------------------------------------
@@ -198,7 +199,7 @@ class MavlinkLinkConfig:
     ``url``; ``baud`` for a serial URL without one; ``system_id`` of the autopilot (None = learn it
     from its heartbeat), ``provisional_system_id`` for our heartbeats until then;
     ``autopilot_component`` (1); ``component_id`` (191, ours); ``heartbeat_interval_s`` of ours,
-    ``heartbeat_timeout_s`` for the autopilot's; ``reconnect_interval_s`` (TCP);
+    ``heartbeat_timeout_s`` for the autopilot's; ``reconnect_interval_s`` (TCP, serial);
     ``command_timeout_s`` and ``command_attempts`` per SET_MESSAGE_INTERVAL; ``stream_timeout_s``
     before a missing stream falls back or is asked again; ``stream_rates_hz`` message name -> Hz;
     ``statustext_rate_hz`` (frames/s) and ``statustext_burst`` (frames; also the most chunks of
@@ -442,7 +443,7 @@ class MavlinkLink:
             conn = open_connection(
                 cfg.url, self._our_sysid(), cfg.component_id, cfg.baud, cfg.heartbeat_timeout_s
             )
-        except OSError as exc:
+        except (OSError, ImportError) as exc:  # ImportError: pyserial missing for a serial URL
             self.counters["connect_failures"] += 1
             self._next_connect = now + cfg.reconnect_interval_s
             if not self._connect_failure_logged:  # once per outage
@@ -482,7 +483,7 @@ class MavlinkLink:
             _LOG.info("MAVLink link: %s -> %s", self.state, state)
             self.state = state
 
-    def _drop_tcp(self, now: float, why: str) -> None:
+    def _drop_connection(self, now: float, why: str) -> None:
         if self.state == "up":
             self.counters["link_lost"] += 1
         _LOG.warning("MAVLink link: %s, re-connecting every %.1f s", why, self.config.reconnect_interval_s)
@@ -517,8 +518,8 @@ class MavlinkLink:
                 msg = self._conn.recv_msg()
             except OSError as exc:
                 self.counters["io_errors"] += 1
-                if self.kind == "tcp":
-                    self._drop_tcp(now, f"TCP error ({exc})")
+                if self.kind in _REOPENED:
+                    self._drop_connection(now, f"{self.kind} error ({exc})")
                     return handled
                 break
             except Exception:  # noqa: BLE001 -- a parser exception is a bad frame, never fatal
@@ -528,7 +529,7 @@ class MavlinkLink:
                 self.counters["tcp_closed"] += 1
                 if msg is not None:
                     self._handle(msg, now)
-                self._drop_tcp(now, "TCP connection closed by the autopilot")
+                self._drop_connection(now, "TCP connection closed by the autopilot")
                 return handled
             if msg is None:
                 break
@@ -545,8 +546,8 @@ class MavlinkLink:
             self.counters["link_lost"] += 1
             _LOG.warning("MAVLink link: no autopilot heartbeat for %.1f s: link lost", now - ref)
             self._set_state("lost")
-        if self.kind == "tcp":
-            self._drop_tcp(now, "no heartbeat on TCP")
+        if self.kind in _REOPENED:
+            self._drop_connection(now, f"no heartbeat on {self.kind}")
 
     def _send_due(self, now: float) -> None:
         cfg = self.config
