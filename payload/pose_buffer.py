@@ -302,6 +302,13 @@ class PoseBuffer:
         with self._lock:
             return {k: r.oldest_s() for k, r in self._rings.items()}
 
+    def counters_snapshot(self) -> dict[str, int]:
+        """A copy of :attr:`counters` (taken under the lock): ``<stream>_samples``,
+        ``<stream>_refused_<reason>``, ``lookups``, ``lookups_ok``, ``lookups_refused_<reason>``,
+        ``cleared``."""
+        with self._lock:
+            return dict(self.counters)
+
     def sample_counts(self) -> dict[str, int]:
         """Samples held per stream."""
         with self._lock:

@@ -364,6 +364,7 @@ class MavlinkLink:
         self._tokens_at: float | None = None
         self._text_id = 0
         self._connect_failure_logged = False
+        self._feed_parser = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._poll_lock = threading.Lock()
@@ -537,6 +538,25 @@ class MavlinkLink:
             self._handle(msg, now)
         return handled
 
+    def feed(self, data: bytes) -> int:
+        """Handle raw received bytes as if they had come over the connection (replay, fuzzing:
+        issue 7); frames may be split across calls. Returns the messages handled. Never raises on
+        bad bytes: they are counted (``frames_bad``)."""
+        with self._poll_lock:
+            if self._feed_parser is None:
+                self._feed_parser = mavlink.MAVLink(None)
+                self._feed_parser.robust_parsing = True
+            try:
+                msgs = self._feed_parser.parse_buffer(bytes(data)) or []
+            except Exception:  # noqa: BLE001 -- pymavlink raises on some malformed input
+                self.counters["frames_bad"] += 1
+                self._feed_parser = None
+                return 0
+            now = self._wall()
+            for msg in msgs:
+                self._handle(msg, now)
+            return len(msgs)
+
     def _liveness(self, now: float) -> None:
         cfg = self.config
         ref = self._last_hb_rx if self._last_hb_rx is not None else self._connected_at
@@ -619,7 +639,8 @@ class MavlinkLink:
             _LOG.warning("MAVLink link: autopilot system id changed %d -> %d", self.system_id, src)
         if self.system_id != src:
             self.system_id = src
-            self._conn.mav.srcSystem = src
+            if self._conn is not None:
+                self._conn.mav.srcSystem = src
         self.flavour = _FLAVOURS.get(msg.autopilot, "generic")
         self.autopilot_type = msg.type
         self._last_hb_rx = now
@@ -915,7 +936,8 @@ class MavlinkLink:
         <stream>_refused_<reason> (pose_buffer reasons), system_time_refused_<reason>,
         timesync_sent, timesync_refused_<reason>, statustext_queued / _sent / _frames_sent /
         _dropped / _truncated."""
-        out = dict(self.counters)
+        with self._poll_lock, self._text_lock:
+            out = dict(self.counters)
         conn = self._conn
         if conn is not None:
             out["packets_lost"] = out.get("packets_lost", 0) + max(0, getattr(conn, "mav_loss", 0))

@@ -17,6 +17,8 @@ import tty
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from payload._mavlink2 import mavlink  # MAVLink 2 before pymavlink is imported
 from payload.adapters.mavlink_link import (
@@ -72,11 +74,12 @@ def make_vehicle(flavour: str = "ardupilot", clock: SimClock | None = None, **cf
 
 
 def make_link(
-    url: str, vehicle: Vehicle | None = None, mapper: ClockMapper | None = None, **cfg
+    url: str, vehicle: Vehicle | None = None, mapper: ClockMapper | None = None, local_clock=None, **cfg
 ) -> MavlinkLink:
     o = VehicleConfig().origin if vehicle is None else vehicle.config.origin
     buf = PoseBuffer((o.lat_deg, o.lon_deg, o.alt_m))
-    return MavlinkLink(MavlinkLinkConfig(url=url, **(FAST | cfg)), buf, mapper)
+    extra = {} if local_clock is None else {"local_clock": local_clock}
+    return MavlinkLink(MavlinkLinkConfig(url=url, **(FAST | cfg)), buf, mapper, **extra)
 
 
 def wait_for(pred, what: str, timeout_s: float = WAIT_S) -> None:
@@ -241,8 +244,10 @@ def test_timesync_clock_mapping_against_the_vehicle() -> None:
     rng = np.random.default_rng(33)
     with make_vehicle() as v:
         mapper = ClockMapper(source="timesync", timesync_max_rtt_s=0.5)
-        link = make_link(v.addresses[0], v, mapper, timesync_interval_s=0.05)
-        link._local_clock = lambda: v.clock.unix_usec() * 1e-6  # our clock: the sim's UNIX time
+        # our clock: the sim's UNIX time (TIMESYNC needs a companion clock at the autopilot's rate)
+        link = make_link(
+            v.addresses[0], v, mapper, lambda: v.clock.unix_usec() * 1e-6, timesync_interval_s=0.05
+        )
         link.start()
         try:
             wait_for(lambda: pose_flowing(link)() and mapper.counters["timesync_samples"] >= 5, "TIMESYNC")
@@ -445,6 +450,29 @@ def test_serial_link_over_a_pseudo_terminal() -> None:
         link.close()
         os.close(master)
         os.close(slave)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(junk=st.lists(st.binary(max_size=300), max_size=6), cut=st.integers(min_value=1, max_value=60))
+def test_random_and_truncated_bytes_never_break_the_intake(junk, cut) -> None:
+    """The input path takes random bytes and truncated frames without raising, then still works."""
+    link = MavlinkLink(
+        MavlinkLinkConfig(url="udpin:127.0.0.1:0", system_id=5),
+        PoseBuffer((51.0, -2.0, 100.0), mount="earth"),
+        ClockMapper(source="boot"),
+    )
+    ap = mavlink.MAVLink(None, srcSystem=5, srcComponent=1)
+    pos = mavlink.MAVLink_local_position_ned_message(1_000, 1.0, 2.0, -3.0, 0, 0, 0).pack(ap)
+    for chunk in junk:
+        link.feed(chunk)
+    link.feed(pos[:cut])  # a frame cut short, then garbage
+    link.feed(b"\x00" * 300)
+    before = link.counters["position_samples"]
+    good = mavlink.MAVLink_global_position_int_message(
+        2_000, 513_506_000, -19_945_000, 150_000, 0, 0, 0, 0, 0
+    )
+    assert link.feed(good.pack(ap)) >= 1  # the parser has resynchronised
+    assert link.counters["position_samples"] == before + 1
 
 
 # --- link loss and recovery ----------------------------------------------------------------------

@@ -186,7 +186,8 @@ def test_lookup_matches_the_orbit_at_arbitrary_times() -> None:
     truth_R = sensor_rotation_to_enu(orbit_q(tq), gimbal_q(tq), np.full(tq.size, FLAGS_44))
     assert _rotation_angle(out.rotation_sensor_to_enu, truth_R).max() < 1e-3
     assert (out.gimbal_flags == FLAGS_44).all()
-    assert buf.counters["lookups_ok"] == 500 and buf.counters["position_samples"] == 300
+    snap = buf.counters_snapshot()
+    assert snap["lookups_ok"] == 500 and snap["lookups"] == 500 and snap["position_samples"] == 300
 
 
 def test_stale_gap_missing_and_too_old_are_refused_and_counted() -> None:
