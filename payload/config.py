@@ -28,13 +28,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from payload.adapters.mavlink_link import parse_url
 from payload.adapters.zenoh_bus import MODES, ZenohSettings, check_endpoint
 from payload.keys import MAX_UAV_ID, MIN_UAV_ID, KeySpaceError, swarm_prefix
 from payload.maths.measurement import METHODS
@@ -59,10 +59,8 @@ __all__ = [
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
-_URL_NET_RE = re.compile(
-    r"(?P<scheme>udpin|udpout|udp|udpbcast|tcp|tcpin):(?P<host>[^:\s]+):(?P<port>\d{1,5})"
-)
-_URL_SERIAL_RE = re.compile(r"(?:serial:)?(?P<dev>/dev/[A-Za-z0-9_./-]+)(?:[,:](?P<baud>\d{3,7}))?")
+CLOCKS = ("system_time", "timesync", "boot")
+POSITION_SOURCES = ("global", "local")
 
 
 class ConfigError(ValueError):
@@ -111,31 +109,15 @@ def _str(name: str, v: object) -> str:
     return v
 
 
-def parse_mavlink_url(url: object, field_name: str = "mavlink.url") -> dict[str, Any]:
-    """Split a MAVLink URL as MAVProxy and pymavlink's ``mavutil`` spell them.
-
-    ``udpin:HOST:PORT`` (listen), ``udpout:HOST:PORT`` (send to), ``udp:`` (= udpin), ``udpbcast:``,
-    ``tcp:HOST:PORT`` (connect), ``tcpin:HOST:PORT`` (listen), or a serial device
-    ``/dev/ttyACM0`` with an optional ``,BAUD`` (also ``serial:/dev/ttyUSB0:57600``).
-    Returns ``{"kind": "udpin"|..|"serial", "host", "port"}`` or ``{"kind": "serial", "device", "baud"}``.
-    """
-    if not isinstance(url, str) or not url:
-        raise ConfigError(field_name, url, "must be a MAVLink URL like 'udpin:127.0.0.1:14550'")
-    m = _URL_NET_RE.fullmatch(url)
-    if m is not None:
-        port = int(m["port"])
-        if not 0 <= port <= 65535 or (port == 0 and m["scheme"] in ("udpout", "tcp", "udpbcast")):
-            raise ConfigError(field_name, url, f"port {port} outside 1..65535")
-        return {"kind": m["scheme"], "host": m["host"], "port": port}
-    m = _URL_SERIAL_RE.fullmatch(url)
-    if m is not None:
-        return {"kind": "serial", "device": m["dev"], "baud": int(m["baud"]) if m["baud"] else None}
-    raise ConfigError(
-        field_name,
-        url,
-        "not a MAVLink URL: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or "
-        "a serial device /dev/ttyXXX[,BAUD]",
-    )
+def parse_mavlink_url(url: object, field_name: str = "mavlink.url") -> tuple[str, str, int | None]:
+    """``(kind, address, baud)`` of a MAVLink URL, in the link's own grammar
+    (:func:`payload.adapters.mavlink_link.parse_url`): ``udpin:HOST:PORT`` (listen), ``udpout:HOST:PORT``
+    (send to), ``udp:`` (= udpin), ``tcp:HOST:PORT`` (connect), or a serial device ``/dev/ttyACM0``
+    with an optional ``,BAUD`` or ``:BAUD`` (``serial:`` prefix optional)."""
+    try:
+        return parse_url(url)  # type: ignore[arg-type]
+    except ValueError as exc:
+        raise ConfigError(field_name, url, _reason(exc)) from None
 
 
 # ----------------------------------------------------------------------------- sections
@@ -184,9 +166,13 @@ class MavlinkSection:
     stream_hz: float = 10.0
     link_timeout_s: float = 3.0
     statustext_interval_s: float = 10.0
+    clock: str = "system_time"
+    position_source: str = "global"
 
     def __post_init__(self) -> None:
         parse_mavlink_url(self.url)
+        _choice("mavlink.clock", self.clock, CLOCKS)
+        _choice("mavlink.position_source", self.position_source, POSITION_SOURCES)
         _number("mavlink.baud", self.baud, 300, 4_000_000, integer=True)
         _number("mavlink.system_id", self.system_id, 0, 255, integer=True)
         _number("mavlink.autopilot_component_id", self.autopilot_component_id, 1, 255, integer=True)
@@ -200,8 +186,8 @@ class MavlinkSection:
             )
 
     @property
-    def endpoint(self) -> dict[str, Any]:
-        """:func:`parse_mavlink_url` of ``url``."""
+    def endpoint(self) -> tuple[str, str, int | None]:
+        """:func:`parse_mavlink_url` of ``url``: (kind, address, baud)."""
         return parse_mavlink_url(self.url)
 
 

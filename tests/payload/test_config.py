@@ -75,7 +75,9 @@ def test_example_fields_are_all_known():
         ({"uav": {"swarm": "Bad/Swarm"}}, "uav.swarm", "[a-z0-9_-]"),
         ({"uav": {"colour": "red"}}, "uav.colour", "unknown field"),
         ({"mavlink": {"url": "http://x"}}, "mavlink.url", "not a MAVLink URL"),
-        ({"mavlink": {"url": "udpout:127.0.0.1:0"}}, "mavlink.url", "port 0"),
+        ({"mavlink": {"url": "udpout:127.0.0.1:0"}}, "mavlink.url", "port 1..65535"),
+        ({"mavlink": {"clock": "gps"}}, "mavlink.clock", "must be one of"),
+        ({"mavlink": {"position_source": "ned"}}, "mavlink.position_source", "must be one of"),
         ({"mavlink": {"stream_hz": 0}}, "mavlink.stream_hz", "must be > 0"),
         ({"mavlink": {"system_id": 256}}, "mavlink.system_id", "must be <= 255"),
         ({"origin": {"lat_deg": 91.0}}, "origin.lat_deg", "must be <= 90"),
@@ -153,19 +155,23 @@ def test_file_errors(tmp_path):
 @pytest.mark.parametrize(
     ("url", "expected"),
     [
-        ("udpin:127.0.0.1:14550", {"kind": "udpin", "host": "127.0.0.1", "port": 14550}),
-        ("udpout:10.0.0.1:14555", {"kind": "udpout", "host": "10.0.0.1", "port": 14555}),
-        ("tcp:localhost:5760", {"kind": "tcp", "host": "localhost", "port": 5760}),
-        ("/dev/ttyACM0", {"kind": "serial", "device": "/dev/ttyACM0", "baud": None}),
-        ("/dev/ttyUSB1,921600", {"kind": "serial", "device": "/dev/ttyUSB1", "baud": 921600}),
-        ("serial:/dev/ttyAMA0:115200", {"kind": "serial", "device": "/dev/ttyAMA0", "baud": 115200}),
+        ("udpin:127.0.0.1:14550", ("udpin", "127.0.0.1:14550", None)),
+        ("udp:127.0.0.1:14550", ("udpin", "127.0.0.1:14550", None)),
+        ("udpout:10.0.0.1:14555", ("udpout", "10.0.0.1:14555", None)),
+        ("tcp:localhost:5760", ("tcp", "localhost:5760", None)),
+        ("/dev/ttyACM0", ("serial", "/dev/ttyACM0", None)),
+        ("/dev/ttyUSB1,921600", ("serial", "/dev/ttyUSB1", 921600)),
+        ("serial:/dev/ttyAMA0:115200", ("serial", "/dev/ttyAMA0", 115200)),
     ],
 )
 def test_mavlink_urls(url, expected):
     assert parse_mavlink_url(url) == expected
+    assert parse_config(MINIMAL, {"mavlink.url": url}).mavlink.endpoint == expected
 
 
-@pytest.mark.parametrize("url", ["", "udp:127.0.0.1", "tcp:127.0.0.1:99999", "COM3", "ttyACM0", 14550])
+@pytest.mark.parametrize(
+    "url", ["", "udp:127.0.0.1", "tcp:127.0.0.1:99999", "tcp:127.0.0.1:0", "ttyACM0", 14550]
+)
 def test_bad_mavlink_urls(url):
     with pytest.raises(ConfigError, match=r"^mavlink\.url: "):
         parse_mavlink_url(url)
