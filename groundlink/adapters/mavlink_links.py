@@ -77,7 +77,7 @@ class Endpoint:
         clock=time.monotonic,
     ):
         self.url = parse_mavlink_url(url)
-        self.name = str(self.url)
+        self.name = str(self.url)  # udpin:HOST:0 becomes udpin:HOST:<bound port> once bound
         self.peer_timeout_s = peer_timeout_s
         self.retry_min_s = retry_min_s
         self.retry_max_s = retry_max_s
@@ -111,6 +111,8 @@ class Endpoint:
             raise OSError(exc.errno, f"{self.name}: cannot bind ({exc.strerror})") from None
         self.sock = s
         self.state = "up"
+        if self.url.scheme == "udpin" and self.url.port == 0:  # name the port the system chose
+            self.name = f"udpin:{self.url.host}:{s.getsockname()[1]}"
 
     @property
     def local_port(self) -> int | None:
