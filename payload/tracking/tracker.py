@@ -35,8 +35,9 @@ A scan:
    positions, ``P(0) = sum_k (L_k L_k^T) kron R_k``, which is exactly eq. 7's
    ``P_1 = sigma_x^2 / T^4 [...]`` per axis when every ``R_k = sigma_x^2 I`` and the spacing is ``T``.
    By default (``init_accel_prior``) that estimate is then conditioned on the Singer model's own
-   stationary prior of the acceleration, ``N(0, sigma_m^2)`` per axis: three noisy points say little
-   about acceleration, and without the prior a young track's wild acceleration carries it off.
+   stationary prior of the acceleration, ``N(0, sigma_m^2)`` per axis (three noisy points say little
+   about acceleration, and without the prior a young track's wild acceleration carries it off), and
+   (``init_speed_prior``) on the speed bound, ``v ~ N(0, (max_speed_mps / 2)^2)`` per axis.
 
 Ids come from :class:`payload.tracking.ids.TrackIdAllocator` (unique, increasing, never reused,
 prefixed by UAV and boot counter).
@@ -72,7 +73,7 @@ __all__ = [
     "Tracker",
     "TrackerConfig",
     "Tracks",
-    "condition_on_acceleration_prior",
+    "condition_on_zero_mean_prior",
     "initial_covariance_full",
     "initial_state_uneven",
 ]
@@ -106,9 +107,11 @@ class TrackerConfig:
         max_accel_mps2: largest acceleration the three-point initiator expects (m/s^2).
         init_gate_probability: gate of the initiator's tests (probability, 2 dof).
         init_accel_prior: condition the three-point state on the Singer prior ``a ~ N(0, sigma_m^2)``
-            (:func:`condition_on_acceleration_prior`): eq. 7's acceleration from three noisy points has
+            (:func:`condition_on_zero_mean_prior`): eq. 7's acceleration from three noisy points has
             a standard deviation of ``sqrt(6) sigma_x / T^2`` (49 m/s^2 at 5 m, 0.5 s), which sends young
             tracks astray at the first miss; the prior fixes that (fewer lost tracks and id switches).
+        init_speed_prior: condition it also on ``v ~ N(0, (max_speed_mps / 2)^2)`` per axis (a
+            vehicle's speed is bounded; helps the first scans of a track in dense traffic).
         init_max_misses: scans without a point a candidate may wait before it is dropped (0: the
             three points must come from consecutive scans).
         init_exclusion_d2: a measurement within this squared Mahalanobis distance of a track does not
@@ -142,6 +145,7 @@ class TrackerConfig:
     init_exclusion_d2: float | None = 2.0
     init_accel_prior: bool = True
     init_max_misses: int = 1
+    init_speed_prior: bool = True
     max_tracks: int = 20_000
     max_dt_s: float = 60.0
     dt_cache_size: int = 64
@@ -258,18 +262,19 @@ def initial_covariance_full(R3: np.ndarray, t3: np.ndarray) -> np.ndarray:
     return 0.5 * (P + np.swapaxes(P, 1, 2))
 
 
-def condition_on_acceleration_prior(
-    x0: np.ndarray, P0: np.ndarray, sigma_a: float
+def condition_on_zero_mean_prior(
+    x0: np.ndarray, P0: np.ndarray, index: tuple[int, int], sigma: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Fuse three-point states (c, 6), (c, 6, 6) with the prior ``a ~ N(0, sigma_a^2 I)`` on (ax, ay).
+    """Fuse states (c, 6), (c, 6, 6) with the prior ``N(0, sigma^2 I)`` on the two components ``index``
+    (``(2, 5)``: the accelerations; ``(1, 4)``: the velocities).
 
-    Information form: ``P'^-1 = P^-1 + J``, ``P'^-1 x' = P^-1 x`` with ``J`` = ``1/sigma_a^2`` on the
-    acceleration diagonal; computed as a Kalman update with the pseudo-measurement ``a = 0`` of noise
-    ``sigma_a^2`` (no inverse of ``P``).
+    Information form: ``P'^-1 = P^-1 + J``, ``P'^-1 x' = P^-1 x`` with ``J`` = ``1/sigma^2`` on those
+    diagonal entries; computed as a Kalman update (eq. 9) with the pseudo-measurement 0 of noise
+    ``sigma^2`` (no inverse of ``P``).
     """
     H = np.zeros((2, 6))
-    H[0, 2] = H[1, 5] = 1.0
-    u = kalman_update(x0, P0, np.zeros((x0.shape[0], 2)), np.eye(2) * sigma_a**2, H)
+    H[0, index[0]] = H[1, index[1]] = 1.0
+    u = kalman_update(x0, P0, np.zeros((x0.shape[0], 2)), np.eye(2) * sigma**2, H)
     return u.x, u.P
 
 
@@ -531,7 +536,9 @@ class Tracker:
         x0 = initial_state_uneven(born.z, born.t)
         P0 = initial_covariance_full(born.R, born.t)
         if self.config.init_accel_prior:
-            x0, P0 = condition_on_acceleration_prior(x0, P0, self.config.sigma_m)
+            x0, P0 = condition_on_zero_mean_prior(x0, P0, (2, 5), self.config.sigma_m)
+        if self.config.init_speed_prior:
+            x0, P0 = condition_on_zero_mean_prior(x0, P0, (1, 4), 0.5 * self.config.max_speed_mps)
         self._x = np.concatenate([self._x, x0])
         self._P = np.concatenate([self._P, P0])
         self._id = np.concatenate([self._id, self.ids.allocate(m)])

@@ -14,6 +14,7 @@ from payload.tracking.tracker import (
     Tracker,
     TrackerConfig,
     Tracks,
+    condition_on_zero_mean_prior,
     initial_covariance_full,
     initial_state_uneven,
 )
@@ -255,6 +256,20 @@ def test_initial_state_of_exact_quadratic_motion():
     np.testing.assert_allclose(x0[[2, 5]], a, rtol=1e-10)
 
 
+def test_zero_mean_prior_is_the_information_form():
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(3, 6, 6))
+    P0 = A @ np.swapaxes(A, 1, 2) + np.eye(6)
+    x0 = rng.normal(size=(3, 6)) * 10
+    x1, P1 = condition_on_zero_mean_prior(x0, P0, (2, 5), 1.5)
+    J = np.zeros((6, 6))
+    J[2, 2] = J[5, 5] = 1.0 / 1.5**2
+    info = np.linalg.inv(P0) + J
+    np.testing.assert_allclose(P1, np.linalg.inv(info), rtol=1e-9, atol=1e-12)
+    ref = np.linalg.solve(info, np.einsum("nij,nj->ni", np.linalg.inv(P0), x0)[..., None])[..., 0]
+    np.testing.assert_allclose(x1, ref, rtol=1e-9, atol=1e-9)
+
+
 # ----------------------------------------------------------------------------- config and input checks
 
 
@@ -333,6 +348,30 @@ def test_tentative_track_without_confirmation_is_deleted():
     for t, z, R, _ in _one_target_scans(len(pattern), pattern):
         assert len(trk.step(t, z, R)) == 0
     assert len(trk) == 0
+
+
+def test_a_missed_scan_during_initiation_is_tolerated_when_configured():
+    pattern = "1101111"
+    started = {}
+    for waits in (1, 0):
+        trk = Tracker(TrackerConfig(init_max_misses=waits))
+        started[waits] = []
+        for t, z, R, _ in _one_target_scans(len(pattern), pattern):
+            trk.step(t, z, R)
+            started[waits].append(len(trk))
+    assert started[1][:4] == [0, 0, 0, 1]  # points at scans 0, 1, 3: a track at scan 3
+    assert started[0][:5] == [0, 0, 0, 0, 0] and started[0][5] == 1  # needs scans 3, 4, 5
+
+
+def test_a_track_living_on_stray_detections_is_deleted_by_the_keep_rule():
+    # confirmed, then a detection only every third scan: never six misses in a row, but 3 of 8 fails
+    pattern = "1" * 8 + "100" * 8
+    alive = {}
+    for keep_m in (3, 0):
+        trk = Tracker(TrackerConfig(keep_m=keep_m))
+        alive[keep_m] = [len(trk.step(t, z, R)) for t, z, R, _ in _one_target_scans(len(pattern), pattern)]
+    assert alive[0][-1] == 1  # without the rule it lives on
+    assert alive[3][8] == 1 and alive[3][-1] == 0 and 0 in alive[3][8:20]
 
 
 def test_fast_or_jumping_points_do_not_start_tracks():
