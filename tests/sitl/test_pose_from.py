@@ -111,22 +111,28 @@ def _frames(*msgs, sysid=1, compid=1):
 
 
 def _gpi(t_ms, lat, lon, alt_m, rel_m, vn=0, ve=0):
-    return mavlink.MAVLink_global_position_int_message(t_ms, round(lat * 1e7), round(lon * 1e7),
-                                                       round(alt_m * 1e3), round(rel_m * 1e3), vn, ve, 0, 0)
+    return mavlink.MAVLink_global_position_int_message(
+        t_ms, round(lat * 1e7), round(lon * 1e7), round(alt_m * 1e3), round(rel_m * 1e3), vn, ve, 0, 0
+    )
 
 
 def test_virtual_gimbal_interpolation_origin_gaps_and_reboot():
     wall = _Wall()
     o = GeodeticOrigin(51.35, -2.0, 120.0)
     src = MavlinkPoseSource("udpin:127.0.0.1:1", o, gimbal_grace_s=2.0, max_gap_s=1.0, wall=wall)
-    hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                           0, 0, 4, 3)
+    hb = mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4, 3
+    )
     p1 = o.enu_to_geodetic(np.array([100.0, 200.0, 300.0]))
     p2 = o.enu_to_geodetic(np.array([110.0, 200.0, 300.0]))
-    msgs = [hb, _gpi(1000, *p1, 300.0, ve=1000), _gpi(2000, *p2, 300.0, ve=1000),
-            mavlink.MAVLink_attitude_message(1000, 0.0, 0.0, 0.0, 0, 0, 0),
-            mavlink.MAVLink_attitude_message(2000, 0.0, 0.0, math.pi / 2, 0, 0, 0),
-            _gpi(5000, *p2, 300.0)]  # a gap of 3 s after 2 s
+    msgs = [
+        hb,
+        _gpi(1000, *p1, 300.0, ve=1000),
+        _gpi(2000, *p2, 300.0, ve=1000),
+        mavlink.MAVLink_attitude_message(1000, 0.0, 0.0, 0.0, 0, 0, 0),
+        mavlink.MAVLink_attitude_message(2000, 0.0, 0.0, math.pi / 2, 0, 0, 0),
+        _gpi(5000, *p2, 300.0),
+    ]  # a gap of 3 s after 2 s
     for m in _frames(*msgs) + _frames(_gpi(9000, *p1, 300.0), sysid=7):  # another system: ignored
         src._on_message(m)
     assert src.now_s() == -math.inf  # no gimbal yet, grace not over
@@ -142,10 +148,10 @@ def test_virtual_gimbal_interpolation_origin_gaps_and_reboot():
     assert src.pose_at(3.0) is None and src.pose_at(0.5) is None  # a gap; before the first sample
     # the gimbal reports from now on: its samples are required, composed with the vehicle's yaw
     q = [math.cos(-math.pi / 8), 0.0, math.sin(-math.pi / 8), 0.0]  # pitch -45 deg, yaw 0 vs the heading
-    for m in _frames(mavlink.MAVLink_gimbal_device_attitude_status_message(0, 0, 1000, 44, q, 0, 0, 0, 0, 0,
-                                                                           0, 1),
-                     mavlink.MAVLink_gimbal_device_attitude_status_message(0, 0, 2000, 44, q, 0, 0, 0, 0, 0,
-                                                                           0, 1)):
+    for m in _frames(
+        mavlink.MAVLink_gimbal_device_attitude_status_message(0, 0, 1000, 44, q, 0, 0, 0, 0, 0, 0, 1),
+        mavlink.MAVLink_gimbal_device_attitude_status_message(0, 0, 2000, 44, q, 0, 0, 0, 0, 0, 0, 1),
+    ):
         src._on_message(m)
     g = src.pose_at(2.0)
     bore = g.sensor_to_enu[:, 0]  # heading East (yaw 90 deg), 45 deg down
@@ -182,9 +188,16 @@ def test_run_with_pose_from_publishes_detections_around_the_real_vehicle():
     ep = f"tcp/127.0.0.1:{zport}"
     traffic = build_scenario("paper", 0)
     with v:
-        cfg = RunConfig(scenario="paper", pose_from=(v.addresses[0],), uavs=1, noise="off",
-                        detections_clock="boot", origin=v.config.origin, latency_s=0.2,
-                        zenoh=ZenohSettings(mode="peer", listen=(ep,), multicast_scouting=False))
+        cfg = RunConfig(
+            scenario="paper",
+            pose_from=(v.addresses[0],),
+            uavs=1,
+            noise="off",
+            detections_clock="boot",
+            origin=v.config.origin,
+            latency_s=0.2,
+            zenoh=ZenohSettings(mode="peer", listen=(ep,), multicast_scouting=False),
+        )
         run = Run(cfg).start()
         stop = threading.Event()
         th = threading.Thread(target=run.run, args=(stop,), daemon=True)

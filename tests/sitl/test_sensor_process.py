@@ -46,13 +46,30 @@ def fixture_traffic():
     return traffic
 
 
-def make_sensor(traffic, pointing, *, flight=None, noise=NO_NOISE, seed=0, latency_s=0.1, rate_hz=2.0,
-                clock=None, uav_id=1, **model):
+def make_sensor(
+    traffic,
+    pointing,
+    *,
+    flight=None,
+    noise=NO_NOISE,
+    seed=0,
+    latency_s=0.1,
+    rate_hz=2.0,
+    clock=None,
+    uav_id=1,
+    **model,
+):
     clock = clock if clock is not None else SimClock(manual=True)
     flight = flight if flight is not None else OrbitFlight((200.0, -20.0), 300.0, 25.0, 400.0)
     gimbal = Gimbal(pointing)
-    cfg = SensorConfig(uav_id=uav_id, rate_hz=rate_hz, latency_s=latency_s, seed=seed,
-                       model=SensorModel(noise=noise, **model), reported_noise=PAPER_NOISE[0])
+    cfg = SensorConfig(
+        uav_id=uav_id,
+        rate_hz=rate_hz,
+        latency_s=latency_s,
+        seed=seed,
+        model=SensorModel(noise=noise, **model),
+        reported_noise=PAPER_NOISE[0],
+    )
     return UavSensor(cfg, traffic, EmulatedPose(flight, gimbal, clock)), clock, gimbal
 
 
@@ -84,8 +101,9 @@ def test_sumo_fixture_detections_invert_to_truth_with_mended_eq5():
         ids = list(sc.detections.vehicle_ids)
         assert sorted(ids) == sorted(present)
         # paper eq. 5 mended (earth-stabilised): x = x_uav + R cos el sin az, y = y_uav + R cos el cos az
-        offset, _ = spherical_to_ground(b.range_m, b.azimuth_rad, b.elevation_rad, 0.0, 0.0, 0.0,
-                                        method="linearised")
+        offset, _ = spherical_to_ground(
+            b.range_m, b.azimuth_rad, b.elevation_rad, 0.0, 0.0, 0.0, method="linearised"
+        )
         truth = truth_at(traffic, ids, sc.traffic_t_s)
         uav = OrbitFlight((200.0, -20.0), 300.0, 25.0, 400.0).pose(sc.t_scan_s).pos_enu
         assert np.abs(uav[:2] + offset - truth[:, :2]).max() < 1e-6
@@ -144,9 +162,11 @@ def test_roi_detections_invert_through_attitudes_received_over_mavlink():
     gimbal = Gimbal(RoiPointing((950.0, 720.0, 0.0)))
     cfg = VehicleConfig(tcp_port=0)
     with Vehicle(cfg, flight, clock=clock, gimbal=gimbal) as v:
-        sensor = UavSensor(SensorConfig(uav_id=1, model=SensorModel(noise=NO_NOISE),
-                                        reported_noise=PAPER_NOISE[0]),
-                           traffic, EmulatedPose(flight, gimbal, clock))
+        sensor = UavSensor(
+            SensorConfig(uav_id=1, model=SensorModel(noise=NO_NOISE), reported_noise=PAPER_NOISE[0]),
+            traffic,
+            EmulatedPose(flight, gimbal, clock),
+        )
         conn = mavutil.mavlink_connection(v.addresses[0], source_system=255, source_component=190)
         try:
             o = cfg.origin
@@ -159,8 +179,11 @@ def test_roi_detections_invert_through_attitudes_received_over_mavlink():
                 gim = _request(conn, "GIMBAL_DEVICE_ATTITUDE_STATUS", ms)
                 sc = sensor.scan_at(t)
                 assert len(sc.batch) == 1
-                pos = np.array(pymap3d.geodetic2enu(gpi.lat / 1e7, gpi.lon / 1e7, gpi.alt / 1e3,
-                                                    o.lat_deg, o.lon_deg, o.alt_m))
+                pos = np.array(
+                    pymap3d.geodetic2enu(
+                        gpi.lat / 1e7, gpi.lon / 1e7, gpi.alt / 1e3, o.lat_deg, o.lon_deg, o.alt_m
+                    )
+                )
                 C = sensor_rotation_to_enu([att.q1, att.q2, att.q3, att.q4], list(gim.q), gim.flags)
                 b = sc.batch
                 est = pos + spherical_to_enu(b.range_m, b.azimuth_rad, b.elevation_rad, C)
@@ -191,8 +214,13 @@ def test_clock_offset_stamps_unix_time_and_traffic_offset_shifts_the_truth():
     traffic = fixture_traffic()
     clock = SimClock(manual=True, unix_at_boot_s=1_700_000_000.0)
     flight = OrbitFlight((200.0, -20.0), 300.0, 25.0, 400.0)
-    cfg = SensorConfig(uav_id=3, model=SensorModel(noise=NO_NOISE), reported_noise=PAPER_NOISE[1],
-                       clock_offset_s=clock.unix_at_boot_s, traffic_offset_s=100.0)
+    cfg = SensorConfig(
+        uav_id=3,
+        model=SensorModel(noise=NO_NOISE),
+        reported_noise=PAPER_NOISE[1],
+        clock_offset_s=clock.unix_at_boot_s,
+        traffic_offset_s=100.0,
+    )
     sensor = UavSensor(cfg, traffic, EmulatedPose(flight, Gimbal(EARTH), clock), start_s=105.0)
     sc = sensor.scan_at(105.0)
     assert sc.batch.t_s == 1_700_000_105.0 and sc.traffic_t_s == 5.0 and sc.batch.uav_id == 3
@@ -211,8 +239,9 @@ def test_empty_scans_are_published_too():
 
 def test_paper_noise_is_applied_and_reported():
     traffic = build_scenario("town", 0, n_vehicles=30, duration_s=40.0)
-    sensor, clock, _ = make_sensor(traffic, EARTH, noise=PAPER_NOISE[0],
-                                   flight=OrbitFlight((1000.0, 700.0), 500.0, 25.0, 500.0))
+    sensor, clock, _ = make_sensor(
+        traffic, EARTH, noise=PAPER_NOISE[0], flight=OrbitFlight((1000.0, 700.0), 500.0, 25.0, 500.0)
+    )
     scans = run_scans(sensor, clock, 30.0)
     dr = []
     for sc in scans:
@@ -247,8 +276,12 @@ def test_gimbal_pointing_commanded_on_the_vehicle_reaches_the_sensor():
 
 def test_field_of_view_keeps_only_targets_about_the_boresight():
     traffic = fixture_traffic()
-    sensor, clock, _ = make_sensor(traffic, RoiPointing((220.0, -4.8, 0.0)),
-                                   azimuth_limits_rad=(-0.05, 0.05), elevation_limits_rad=(-0.05, 0.05))
+    sensor, clock, _ = make_sensor(
+        traffic,
+        RoiPointing((220.0, -4.8, 0.0)),
+        azimuth_limits_rad=(-0.05, 0.05),
+        elevation_limits_rad=(-0.05, 0.05),
+    )
     scans = run_scans(sensor, clock, 30.0)
     n_present = sum(len(traffic.state_at(s.traffic_t_s).vehicle_ids) for s in scans)
     n = sum(len(s.batch) for s in scans)
@@ -292,14 +325,17 @@ def test_scan_times_are_whole_milliseconds():
     assert scan_time(7, 2.0) == 3.5
 
 
-@pytest.mark.parametrize(("kw", "field"), [
-    ({"rate_hz": 0.0}, "rate_hz"),
-    ({"latency_s": -0.1}, "latency_s"),
-    ({"uav_id": 0}, "uav_id"),
-    ({"sensor_id": 70000}, "sensor_id"),
-    ({"reported_noise": SensorNoise(10.0, 0.0, 1e-3)}, "reported_noise"),
-    ({"model": SensorModel(noise=NO_NOISE)}, "reported_noise"),
-])
+@pytest.mark.parametrize(
+    ("kw", "field"),
+    [
+        ({"rate_hz": 0.0}, "rate_hz"),
+        ({"latency_s": -0.1}, "latency_s"),
+        ({"uav_id": 0}, "uav_id"),
+        ({"sensor_id": 70000}, "sensor_id"),
+        ({"reported_noise": SensorNoise(10.0, 0.0, 1e-3)}, "reported_noise"),
+        ({"model": SensorModel(noise=NO_NOISE)}, "reported_noise"),
+    ],
+)
 def test_bad_sensor_config_is_refused_naming_the_field(kw, field):
     base = {"uav_id": 1}
     with pytest.raises(ValueError, match=field):
