@@ -9,7 +9,8 @@ Adapter layer (SQLite). What it guarantees:
   to the ``-wal`` file, readers never block the writer, and a process killed mid-transaction leaves
   a WAL whose uncommitted frames are ignored on the next open; the database always passes
   ``PRAGMA integrity_check``.
-- **Durability, chosen per write.** Alert and behaviour commits run with ``synchronous=FULL``: the WAL
+- **Durability, chosen per write.** Alert commits (and those of the behaviours they come from) run
+  with ``synchronous=FULL``: the WAL
   is fsync'd at each of those commits, so a committed alert survives a power cut, not just a crash
   of the process (a handful of alerts a minute: the fsync costs nothing). Track history commits run
   with ``synchronous=NORMAL``: in WAL mode NORMAL is still safe against a crash of the process (the
@@ -343,10 +344,11 @@ class Record:
     # --- behaviours and alerts ---------------------------------------------------------------------
     def write_behaviour(self, raised: RaisedBehaviour, alerted: bool) -> int:
         """Record a raised behaviour (``alerted``: whether an alert follows, False when it repeated
-        one); committed durably. Returns its row id."""
+        one). Committed with ``synchronous=FULL`` when alerted, NORMAL for a repeat (a rule may
+        raise at every sample while its condition holds). Returns its row id."""
         if not isinstance(raised, RaisedBehaviour):
             raise ValueError(f"raised={raised!r}: must be a RaisedBehaviour")
-        with self._transaction(durable=True) as db:
+        with self._transaction(durable=bool(alerted)) as db:
             cur = db.execute(
                 "INSERT INTO behaviours (run_id, track_id, t_s, behaviour, level, x_m, y_m, lat_deg, "
                 "lon_deg, evidence, alerted, written_wall_s) VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
