@@ -1,0 +1,211 @@
+"""Lane-change and weaving detection of the ``default`` profile through the real estimation chain.
+
+    python -m bench.lane_changes [--seeds 40] [--normal 40] [--profile default] [--behaviours default]
+    python -m bench.lane_changes --limit [--seeds 200]
+
+Chain per run (the paper's, Sections 2-3; as bench.table1): two UAVs on the orbits of ERRATA point 12
+measure the vehicle at 2 Hz with the paper's noise, each UAV's ground-plane measurements feed a Singer
+Kalman filter, the two tracks are fused by Covariance Intersection and the fused track is RTS-smoothed;
+the smoothed states and covariances go to groundlink.recognition.recognise.
+
+Reported: the share of ``weaving`` runs (Section 6.3, at 12 m/s and at 18 m/s, scenario and noise seeded
+per run) flagged ``worrying`` within 15 s of the manoeuvre's start, its latency, and the lane-change
+events (runs of '2' / '7') and worrying alerts per vehicle-hour on ``normal_drive`` (ordinary lane
+changes, turns, stops at lights; no manoeuvre of interest). Last line: one JSON object.
+
+``--limit`` measures what any linear detector can get from the smoothed track: one weaving truth (no
+abrupt change), many noise seeds; the mean smoothed lateral offset is the signal the track carries (the
+smoother's response to the lane changes), the seeds' scatter about it the noise (its std and
+autocorrelation); the signal-to-noise ratio of the best linear detector that knows the signal exactly
+(generalised matched filter, ``sqrt(d^T P d)``, P the inverse noise covariance with the road's unknown
+offset and tilt projected out; Kay 1998, Vol. II, ch. 4 and 7) for the first out-and-back alone and for
+the whole weave, on positions and on positions + velocities + accelerations; and the bound from the raw
+ground-plane measurements of both UAVs (white, independent, baseline known).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from dataclasses import dataclass
+
+import numpy as np
+
+from bench.table1 import FIRST_STEP, fuse, ground_measurements, kalman_track, smooth
+from groundlink.recognition import recognise
+from payload.maths.singer import singer_process_noise, singer_transition
+from sitl.paper_series import measure
+from sitl.traffic.scenarios import normal_drive, uavs, weaving
+from sitl.traffic.truth import Trajectory
+
+
+@dataclass(frozen=True)
+class Estimated:
+    """Smoothed fused estimates of runs of equal length: t_s (K,), states (n, K, 6), covs (n, K, 6, 6),
+    from sample FIRST_STEP on (the filter's start)."""
+
+    t_s: np.ndarray
+    states: np.ndarray
+    covs: np.ndarray
+
+    @property
+    def xy(self) -> np.ndarray:
+        return self.states[..., [0, 3]]
+
+
+def estimate(truths: list[Trajectory], noise_seeds: list[int], n_uavs: int = 2,
+             noise_scale: float = 1.0) -> Estimated:
+    """Two-UAV measurement, Kalman per UAV, CI fusion, RTS smoothing of each truth (all of one length);
+    ``noise_scale`` multiplies the paper's sensor standard deviations (1: the paper's noise)."""
+    F, Q = singer_transition(), singer_process_noise()
+    specs = [dataclasses.replace(u, noise=dataclasses.replace(
+        u.noise, sigma_range_m=u.noise.sigma_range_m * noise_scale,
+        sigma_azimuth_rad=u.noise.sigma_azimuth_rad * noise_scale,
+        sigma_elevation_rad=u.noise.sigma_elevation_rad * noise_scale)) for u in uavs(n_uavs)]
+    pairs = list(zip(truths, noise_seeds, strict=True))
+    per_uav = [[measure(tr, spec, np.random.default_rng([int(s), 104729, k])) for tr, s in pairs]
+               for k, spec in enumerate(specs)]
+    tracks = []
+    for series in per_uav:
+        z, R = ground_measurements(series)
+        tracks.append(kalman_track(z, R, F, Q, 0.5))
+    fused = tracks[0]
+    for other in tracks[1:]:
+        fused = fuse(fused, other)
+    sm = smooth(fused, F, Q)
+    return Estimated(truths[0].t_s[FIRST_STEP:], sm.x[:, FIRST_STEP:], sm.P[:, FIRST_STEP:])
+
+
+def weaving_runs(n: int, speed_mps: float, first_seed: int = 0, noise_scale: float = 1.0,
+                 **weaving_options) -> tuple[list[Trajectory], Estimated]:
+    """``n`` seeded weaving scenarios (sitl.traffic.scenarios.weaving) through the chain."""
+    truths = [weaving(first_seed + i, speed_mps=speed_mps, **weaving_options) for i in range(n)]
+    return truths, estimate(truths, [first_seed + i for i in range(n)], noise_scale=noise_scale)
+
+
+def normal_runs(n: int, first_seed: int = 0, duration_s: float = 300.0) -> tuple[list[Trajectory], Estimated]:
+    truths = [normal_drive(first_seed + i, duration_s=duration_s) for i in range(n)]
+    return truths, estimate(truths, [10_000 + first_seed + i for i in range(n)])
+
+
+def events(modes: np.ndarray, symbol: int) -> int:
+    """Runs of one mode symbol."""
+    x = (np.asarray(modes) == symbol).astype(int)
+    return int((np.diff(np.concatenate([[0], x])) == 1).sum())
+
+
+def worrying_times(rec, t_s: np.ndarray) -> np.ndarray:
+    """Times at which a worrying behaviour is raised."""
+    return np.array([t_s[k] for k, per in enumerate(rec.raised) if any(r.level == "worrying" for r in per)])
+
+
+def measure_weaving(n: int, speed_mps: float, profile="default", behaviours="default",
+                    start_s: float = 31.5, within_s: float = 15.0) -> dict:
+    _, est = weaving_runs(n, speed_mps)
+    hits, lat = 0, []
+    for i in range(n):
+        rec = recognise(est.t_s, est.xy[i], profile, behaviours, est.states[i], est.covs[i])
+        w = worrying_times(rec, est.t_s)
+        w = w[(w >= start_s) & (w <= start_s + within_s)]
+        if w.size:
+            hits += 1
+            lat.append(float(w[0] - start_s))
+    return {"speed_mps": speed_mps, "runs": n, "detection_rate": hits / n,
+            "latency_s": float(np.median(lat)) if lat else None}
+
+
+def measure_normal(n: int, profile="default", behaviours="default", duration_s: float = 300.0) -> dict:
+    truths, est = normal_runs(n, duration_s=duration_s)
+    alarms = lcs = true_lcs = 0
+    for i in range(n):
+        rec = recognise(est.t_s, est.xy[i], profile, behaviours, est.states[i], est.covs[i])
+        w = worrying_times(rec, est.t_s)
+        alarms += int(w.size and (1 + (np.diff(w) > 15.0).sum()))  # alerts 15 s apart count once
+        lcs += events(rec.modes, 2) + events(rec.modes, 7)
+        lab = truths[i].labels
+        starts = (lab[1:] != lab[:-1]) & np.isin(lab[1:], ["lane_change_left", "lane_change_right"])
+        true_lcs += int(starts.sum())
+    hours = n * (est.t_s[-1] - est.t_s[0]) / 3600.0
+    return {"runs": n, "hours": round(hours, 3), "worrying_per_hour": alarms / hours,
+            "lane_change_events_per_hour": lcs / hours, "true_lane_changes_per_hour": true_lcs / hours}
+
+
+def information_limit(n: int = 200, heading_rad: float = 0.3) -> dict:
+    """SNR of the ideal linear weave detector on the smoothed track (module docstring, ``--limit``)."""
+    tr = weaving(0, abrupt_at_s=None, heading_rad=heading_rad)
+    est = estimate([tr] * n, list(range(n)))
+    nv = np.array([-np.sin(heading_rad), np.cos(heading_rad)])
+    lat = (est.xy - tr.pos[FIRST_STEP]) @ nv
+    vl = est.states[..., [1, 4]] @ nv
+    al = est.states[..., [2, 5]] @ nv
+    t = est.t_s
+
+    def idx(x: float) -> int:
+        return int(np.argmin(np.abs(t - x)))
+
+    def snr(feats, t0: float, t1: float) -> float:
+        a, b = idx(t0), idx(t1)
+        X = np.concatenate([f[:, a:b] for f in feats], axis=1)
+        d = X.mean(axis=0)
+        R = np.cov((X - d).T)
+        R += 1e-4 * np.trace(R) / R.shape[0] * np.eye(R.shape[0])
+        Ri = np.linalg.inv(R)
+        L = b - a
+        N = np.zeros((X.shape[1], 2))
+        N[:L, 0], N[:L, 1] = 1.0, np.arange(L) * 0.5  # the road's offset and tilt (positions) ...
+        if len(feats) > 1:
+            N[L:2 * L, 1] = 1.0  # ... and the tilt's velocity
+        P = Ri - Ri @ N @ np.linalg.inv(N.T @ Ri @ N) @ N.T @ Ri
+        return float(np.sqrt(d @ P @ d))
+
+    resid = lat - lat.mean(axis=0)
+    mid = resid[:, 20:-20]
+    ac = [float(np.mean(mid[:, :-j] * mid[:, j:]) / np.mean(mid * mid)) for j in range(1, 9)]
+    truth_lat = (tr.pos - tr.pos[FIRST_STEP]) @ nv
+    info = 0.0
+    for spec in uavs(2):
+        z, R = ground_measurements([measure(tr, spec, None)])
+        info = info + np.einsum("i,kij,j->k", nv, np.linalg.inv(R[0]), nv)
+    sl = slice(idx(26.0) + FIRST_STEP, idx(50.0) + FIRST_STEP)
+    return {
+        "runs": n,
+        "truth_peaks_m": [3.5, -3.5],
+        "smoothed_mean_peaks_m": [round(float(lat.mean(0)[idx(30):idx(38)].max()), 2),
+                                  round(float(lat.mean(0)[idx(38):idx(46)].min()), 2)],
+        "noise_std_m": round(float(resid.std()), 3),
+        "noise_autocorrelation_0.5_to_4s": [round(a, 2) for a in ac],
+        "snr_first_out_and_back_pos": round(snr([lat], 26.0, 40.0), 2),
+        "snr_first_out_and_back_pos_vel_acc": round(snr([lat, vl, al], 26.0, 40.0), 2),
+        "snr_whole_weave_pos": round(snr([lat], 26.0, 50.0), 2),
+        "snr_whole_weave_pos_vel_acc": round(snr([lat, vl, al], 26.0, 50.0), 2),
+        "snr_whole_weave_raw_bound": round(float(np.sqrt((truth_lat[sl] ** 2 * info[sl]).sum())), 2),
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=40)
+    ap.add_argument("--normal", type=int, default=40)
+    ap.add_argument("--profile", default="default")
+    ap.add_argument("--behaviours", default="default")
+    ap.add_argument("--limit", action="store_true", help="measure the information limit instead")
+    a = ap.parse_args(argv)
+    if a.limit:
+        print(json.dumps(information_limit(a.seeds)))
+        return 0
+    out = {"weaving": [measure_weaving(a.seeds, v, a.profile, a.behaviours) for v in (12.0, 18.0)],
+           "normal": measure_normal(a.normal, a.profile, a.behaviours)}
+    for row in out["weaving"]:
+        print(f"weaving at {row['speed_mps']:4.1f} m/s: flagged worrying within 15 s in "
+              f"{row['detection_rate']:.0%} of {row['runs']} runs, median latency {row['latency_s']} s")
+    nr = out["normal"]
+    print(f"normal traffic ({nr['hours']} vehicle-h): {nr['worrying_per_hour']:.1f} worrying alerts/h, "
+          f"{nr['lane_change_events_per_hour']:.1f} lane-change events/h "
+          f"(true lane changes {nr['true_lane_changes_per_hour']:.1f}/h)")
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
