@@ -182,9 +182,9 @@ class Tmux:
         return int(self._tmux("display-message", "-p", "-t", self.session, "#{pane_pid}").strip())
 
     def kill(self) -> None:
-        subprocess.run(["tmux", "-L", self.socket, "kill-session", "-t", self.session], capture_output=True,
-                       timeout=10)
-        self.socket_path.unlink(missing_ok=True)  # the server is gone with its last session
+        for cmd in (["kill-session", "-t", self.session], ["kill-server"]):  # our private server only
+            subprocess.run(["tmux", "-L", self.socket, *cmd], capture_output=True, timeout=10)
+        self.socket_path.unlink(missing_ok=True)
 
 
 def alert_line(screen: str, behaviour: str) -> str:
