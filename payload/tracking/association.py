@@ -16,8 +16,10 @@ Three stages, each vectorised over all tracks and measurements (no Python loop o
    unassigned costs ``miss_cost`` (the gate by default, so every gated pair is worth taking on its own).
    The gated pairs form a sparse bipartite graph; it is split into connected components
    (``scipy.sparse.csgraph.connected_components``): a component with one track or one measurement is
-   solved by a vectorised minimum, the others by ``scipy.optimize.linear_sum_assignment`` on their own
-   small dense matrix augmented with one "missed" column per track (Blackman & Popoli 1999, Sec. 6.5).
+   solved by a vectorised minimum, those of at most 4 tracks and 4 measurements by enumerating their
+   209 partial matchings (all such components at once), the others by
+   ``scipy.optimize.linear_sum_assignment`` on their own dense matrix augmented with one "missed"
+   column per track (Blackman & Popoli 1999, Sec. 6.5).
 
 Pure array code: no I/O, no clock.
 """
@@ -49,6 +51,17 @@ __all__ = [
 
 POSITION_INDEX = (0, 3)  # x, y in the state [x, vx, ax, y, vy, ay]
 DENSE_PAIR_LIMIT = 20_000  # below n * k pairs, test all pairs without a k-d tree
+_SMALL = 4  # components of at most 4 tracks and 4 measurements are solved by enumeration, all at once
+
+
+def _partial_matchings(n: int) -> np.ndarray:
+    """(p, n) every assignment of n rows to distinct columns 0..n-1 or to n ("missed", repeatable)."""
+    out = [c for c in itertools.product(range(n + 1), repeat=n)
+           if len([x for x in c if x < n]) == len({x for x in c if x < n})]
+    return np.array(out, dtype=np.int64)
+
+
+_PATTERNS = _partial_matchings(_SMALL)  # 209 patterns for 4
 
 
 def gate_threshold(probability: float = 0.997, dof: int = 2) -> float:
@@ -204,7 +217,15 @@ def assign(
     if ti.size == 0:
         return _assignment(n_tracks, n_meas, ti, mj, c)
 
-    # Connected components of the bipartite graph: tracks are nodes 0..n-1, measurements n..n+k-1.
+    # Pairs alone in their row and column are matched as they are; the rest is split into the connected
+    # components of its bipartite graph (tracks are nodes 0..n-1, measurements n..n+k-1).
+    deg_t = np.bincount(ti, minlength=n_tracks)
+    deg_m = np.bincount(mj, minlength=n_meas)
+    alone = (deg_t[ti] == 1) & (deg_m[mj] == 1)
+    out_t, out_m, out_c = [ti[alone]], [mj[alone]], [c[alone]]
+    if alone.all():
+        return _assignment(n_tracks, n_meas, ti, mj, c)
+    ti, mj, c = ti[~alone], mj[~alone], c[~alone]
     nodes = n_tracks + n_meas
     graph = coo_matrix((np.ones(ti.size), (ti, mj + n_tracks)), shape=(nodes, nodes))
     _, label = connected_components(graph, directed=False)
@@ -218,26 +239,61 @@ def assign(
     first = np.ones(order.size, dtype=bool)
     first[1:] = comp[order][1:] != comp[order][:-1]
     pick = order[first & star[order]]
-    out_t, out_m, out_c = [ti[pick]], [mj[pick]], [c[pick]]
+    out_t.append(ti[pick])
+    out_m.append(mj[pick])
+    out_c.append(c[pick])
 
-    # General components: an assignment problem each, with a "missed" column per track.
+    # General components: an assignment problem each, with a "missed" column per track. Local row and
+    # column numbers of every pair are computed for all components at once.
     general = order[~star[order]]  # sorted by component
     if general.size:
-        g_comp = comp[general]
-        bounds = np.flatnonzero(np.r_[True, g_comp[1:] != g_comp[:-1], True])
-        for a, b in itertools.pairwise(bounds):
-            sel = general[a:b]
-            rows, r_inv = np.unique(ti[sel], return_inverse=True)
-            cols, c_inv = np.unique(mj[sel], return_inverse=True)
-            nr, nc = rows.size, cols.size
+        g_comp, g_t, g_m, g_c = comp[general], ti[general], mj[general], c[general]
+        rows, r_inv = np.unique(g_comp * n_tracks + g_t, return_inverse=True)
+        cols, c_inv = np.unique(g_comp * n_meas + g_m, return_inverse=True)
+        r_comp, c_comp = rows // n_tracks, cols // n_meas
+        comps = np.unique(g_comp)
+        r_start = np.searchsorted(r_comp, comps)
+        c_start = np.searchsorted(c_comp, comps)
+        p_start = np.searchsorted(g_comp, comps)
+        r_end = np.r_[r_start[1:], rows.size]
+        c_end = np.r_[c_start[1:], cols.size]
+        p_end = np.r_[p_start[1:], general.size]
+        rows, cols = rows % n_tracks, cols % n_meas
+        nr_all, nc_all = r_end - r_start, c_end - c_start
+        small = (nr_all <= _SMALL) & (nc_all <= _SMALL)
+        if small.any():
+            # every small component padded to _SMALL x (_SMALL + 1), the last column "missed"; all partial
+            # matchings enumerated at once (_PATTERNS), the cheapest taken per component
+            q_small = np.flatnonzero(small)
+            K = q_small.size
+            D = np.full((K, _SMALL, _SMALL + 1), np.inf)
+            D[:, :, _SMALL] = 0.0
+            D[np.arange(K)[:, None], np.arange(_SMALL)[None, :], _SMALL] = np.where(
+                np.arange(_SMALL)[None, :] < nr_all[q_small][:, None], miss_cost, 0.0)
+            pair_q = np.repeat(np.arange(comps.size), p_end - p_start)  # component of each general pair
+            sel = small[pair_q]
+            k_of = np.full(comps.size, -1)
+            k_of[q_small] = np.arange(K)
+            kq = k_of[pair_q[sel]]
+            D[kq, r_inv[sel] - r_start[pair_q[sel]], c_inv[sel] - c_start[pair_q[sel]]] = g_c[sel]
+            total = D[:, np.arange(_SMALL)[None, :], _PATTERNS].sum(axis=-1)  # (K, patterns)
+            best = _PATTERNS[np.argmin(total, axis=1)]  # (K, _SMALL) column per row, _SMALL = missed
+            kk, rr = np.nonzero(best < _SMALL)
+            cc = best[kk, rr]
+            out_t.append(rows[r_start[q_small[kk]] + rr])
+            out_m.append(cols[c_start[q_small[kk]] + cc])
+            out_c.append(D[kk, rr, cc])
+        for q in np.flatnonzero(~small):
+            r0, r1, c0, c1, p0, p1 = r_start[q], r_end[q], c_start[q], c_end[q], p_start[q], p_end[q]
+            nr, nc = r1 - r0, c1 - c0
             M = np.full((nr, nc + nr), np.inf)
-            M[r_inv, c_inv] = c[sel]
+            M[r_inv[p0:p1] - r0, c_inv[p0:p1] - c0] = g_c[p0:p1]
             M[np.arange(nr), nc + np.arange(nr)] = miss_cost
             rr, cc = linear_sum_assignment(M)
             real = cc < nc
             rr, cc = rr[real], cc[real]
-            out_t.append(rows[rr])
-            out_m.append(cols[cc])
+            out_t.append(rows[r0 + rr])
+            out_m.append(cols[c0 + cc])
             out_c.append(M[rr, cc])
     ti_m, mj_m, c_m = np.concatenate(out_t), np.concatenate(out_m), np.concatenate(out_c)
     return _assignment(n_tracks, n_meas, ti_m, mj_m, c_m)

@@ -442,10 +442,10 @@ class Tracker:
         if bad.any():
             i = int(np.argmax(bad))
             raise ValueError(f"z[{i}]={z[i].tolist()}: not finite")
-        a, b, b2, d = R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1]
-        with np.errstate(invalid="ignore"):
-            ok = np.isfinite(R).all(axis=(1, 2)) & (a > 0) & (d > 0) & (a * d - b * b > 0)
-            ok &= np.abs(b - b2) <= 1e-9 * np.sqrt(np.abs(a * d))
+        finite = np.isfinite(R).all(axis=(1, 2))
+        a, b, b2, d = (np.where(finite, v, 0.0) for v in (R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1]))
+        ok = finite & (a > 0) & (d > 0) & (a * d - b * b > 0)
+        ok &= np.abs(b - b2) <= 1e-9 * np.sqrt(np.abs(a * d))
         if not ok.all():
             i = int(np.argmin(ok))
             raise ValueError(f"R[{i}]={R[i].tolist()}: must be a finite symmetric positive definite 2x2")
@@ -586,11 +586,11 @@ class _Candidates:
             return _Candidates.empty(p)
         if len(parts) == 1:
             return parts[0]
-        return _Candidates(*(np.concatenate([getattr(q, f.name) for q in parts])
-                             for f in dataclasses.fields(_Candidates)))
+        return _Candidates(*(np.concatenate([getattr(q, f) for q in parts]) for f in _CANDIDATE_FIELDS))
 
     def take(self, sel: np.ndarray) -> _Candidates:
-        return _Candidates(*(getattr(self, f.name)[sel] for f in dataclasses.fields(_Candidates)))
+        return _Candidates(self.z[sel], self.R[sel], self.t[sel], self.hist[sel], self.scans[sel],
+                           self.misses[sel])
 
     def extended(self, sel: np.ndarray, z: np.ndarray, R: np.ndarray, t_s: float) -> _Candidates:
         """Candidates ``sel`` with one more point (z (m, 2), R (m, 2, 2) at ``t_s``)."""
@@ -606,6 +606,11 @@ class _Candidates:
 
     def missed(self, sel: np.ndarray, max_misses: int) -> _Candidates:
         """Candidates ``sel`` after a scan without a point, those within ``max_misses`` misses."""
+        if max_misses == 0 or not len(self):
+            return _Candidates.empty(self.z.shape[1])
         q = self.take(sel)
         q = _Candidates(q.z, q.R, q.t, q.hist << np.uint32(1), q.scans + 1, q.misses + 1)
         return q.take(q.misses <= max_misses)
+
+
+_CANDIDATE_FIELDS = tuple(f.name for f in dataclasses.fields(_Candidates))
