@@ -54,12 +54,10 @@ from groundlink.maths.modes import decision_lag_samples
 from groundlink.maths.smoothing import fixed_lag_smooth, rts_smooth
 from groundlink.profile import Profile, load_profile
 from groundlink.recognition import Recognition, recognise
-from payload.maths.kalman import kalman_predict, kalman_update
 from payload.maths.singer import (
     DEFAULT_ALPHA,
     DEFAULT_SIGMA_M,
     DEFAULT_T_S,
-    position_matrix,
     singer_process_noise,
     singer_transition,
 )
@@ -68,7 +66,7 @@ DEFAULT_POSITION_SIGMA_M = 4.0  # m: the CI-fused error of Table 1 (module docst
 DEFAULT_MAX_GAP_S = 3.0  # s: longer gaps split a track into segments (up to 5 missing samples bridged)
 INITIAL_SPEED_SIGMA_MPS = 20.0  # m/s: the speed prior of a track's first row (town and arterial traffic)
 JITTER_FRACTION = 0.25  # a row within T / 4 of its grid step keeps the grid; further, it re-anchors it
-BATCH_SAMPLES = 40_000  # grid steps per filter batch (memory: ~12 MB per (n, K, 6, 6) array)
+BATCH_SAMPLES = 100_000  # grid steps per filter batch (memory: ~29 MB per (n, K, 6, 6) array)
 _LEVEL_RANK = {lvl: i for i, lvl in enumerate(LEVELS)}
 
 
@@ -312,7 +310,6 @@ def smooth_position_tracks(
 
 def _filter_smooth_batch(batch: list[PositionTrack], L: int, F, Q, T: float, sigma_m: float):
     n = len(batch)
-    H = position_matrix()
     z = np.zeros((n, L, 2))
     R = np.broadcast_to(np.eye(2), (n, L, 2, 2)).copy()
     delta = np.zeros((n, L))
@@ -332,15 +329,19 @@ def _filter_smooth_batch(batch: list[PositionTrack], L: int, F, Q, T: float, sig
     xs = np.empty((n, L, 6))
     Ps = np.empty((n, L, 6, 6))
     xs[:, 0], Ps[:, 0] = x, P
+    FT = F.T
+    pos = [0, 3]
     for k in range(1, L):
         active = k < lengths
-        xp, Pp = kalman_predict(x, P, F, Q)
+        xp = x @ FT  # eq. 8
+        Pp = F @ P @ FT + Q
+        Pp = 0.5 * (Pp + np.swapaxes(Pp, 1, 2))
         d = delta[:, k, None]
         zc = z[:, k] - d * xp[:, [1, 4]] - 0.5 * d * d * xp[:, [2, 5]]  # row at t_k + delta (docstring)
+        x, P = _position_update(xp, Pp, zc, R[:, k], pos)  # eq. 9
         upd = has[:, k] & active
-        xu, Pu = (xp, Pp) if not upd.any() else kalman_update(xp, Pp, zc, R[:, k], H, mask=upd)[:2]
-        x = np.where(active[:, None], xu, x)
-        P = np.where(active[:, None, None], Pu, P)
+        x = np.where(upd[:, None], x, np.where(active[:, None], xp, xs[:, k - 1]))
+        P = np.where(upd[:, None, None], P, np.where(active[:, None, None], Pp, Ps[:, k - 1]))
         xs[:, k], Ps[:, k] = x, P
     pad = np.arange(L)[None, :] >= lengths[:, None]  # (n, L): padded steps (F = I, Q = 0: exact)
     Fs = np.broadcast_to(F, (n, L, 6, 6)).copy()
@@ -348,6 +349,25 @@ def _filter_smooth_batch(batch: list[PositionTrack], L: int, F, Q, T: float, sig
     Fs[pad] = np.eye(6)
     Qs[pad] = 0.0
     return rts_smooth(xs, Ps, Fs, Qs)
+
+
+def _position_update(xp, Pp, z, R, pos) -> tuple[np.ndarray, np.ndarray]:
+    """Kalman update by a position measurement, every track at once (eq. 9 with H = eq. 4's).
+
+    ``S = P[pos, pos] + R`` (2 x 2, inverted in closed form), ``K = P[:, pos] S^-1``,
+    ``x = x + K (z - x[pos])``, ``P = P - K S K^T`` (symmetrised). Same as
+    payload.maths.kalman.kalman_update for this H (the tests compare), at a fraction of its cost.
+    """
+    PHt = Pp[:, :, pos]  # (n, 6, 2)
+    S = PHt[:, pos, :] + R
+    det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+    Si = np.empty_like(S)
+    Si[:, 0, 0], Si[:, 1, 1] = S[:, 1, 1] / det, S[:, 0, 0] / det
+    Si[:, 0, 1], Si[:, 1, 0] = -S[:, 0, 1] / det, -S[:, 1, 0] / det
+    G = PHt @ Si
+    x = xp + (G @ (z - xp[:, pos])[:, :, None])[:, :, 0]
+    P = Pp - G @ np.swapaxes(PHt, 1, 2)
+    return x, 0.5 * (P + np.swapaxes(P, 1, 2))
 
 
 # ---------------------------------------------------------------------------- path (b): fused tracks
@@ -429,7 +449,10 @@ def extract_alerts(
         raise ValueError(f"t_s {t.shape}, xy {np.shape(xy)}, raised ({len(raised)}): need K, (K, 2), K")
     st = dict((state or AlertState()).as_dict())
     alerts: list[Alert] = []
+    present_before = {b for b, (_, since) in st.items() if since is None}
     for k, per in enumerate(raised):
+        if not per and not present_before:
+            continue
         tk = float(t[k])
         present: dict[str, Raised] = {}
         for r in per:
@@ -442,11 +465,11 @@ def extract_alerts(
                 alerts.append(Alert(track_id, tk, name, r.level, float(xy[k][0]), float(xy[k][1]),
                                     dict(r.evidence)))
                 st[name] = (r.level, None)
-            else:
+            elif prev[1] is not None:
                 st[name] = (prev[0], None)
-        for name, (lvl, since) in list(st.items()):
-            if name not in present and since is None:
-                st[name] = (lvl, tk)
+        for name in present_before - present.keys():
+            st[name] = (st[name][0], tk)
+        present_before = set(present)
     return alerts, AlertState(tuple((b, lvl, since) for b, (lvl, since) in st.items()))
 
 
