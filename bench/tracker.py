@@ -105,7 +105,8 @@ def make_scans(n_vehicles: int, window_s: float = WINDOW_S, seed: int = 0) -> li
 
 @dataclass
 class Run:
-    ms: list[float] = field(default_factory=list)  # time per scan
+    ms: list[float] = field(default_factory=list)  # wall time per scan
+    cpu_ms: list[float] = field(default_factory=list)  # process CPU time per scan
     ids: list[np.ndarray] = field(default_factory=list)  # confirmed track ids per scan
     pos: list[np.ndarray] = field(default_factory=list)  # their positions (k, 2)
     stopped_early: bool = False
@@ -115,9 +116,10 @@ def run_ours(scans: list[Scan], config: TrackerConfig) -> Run:
     trk = Tracker(config)
     run = Run()
     for s in scans:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = trk.step(s.t_s, s.z, s.R)
         run.ms.append(1e3 * (time.perf_counter() - t0))
+        run.cpu_ms.append(1e3 * (time.process_time() - c0))
         run.ids.append(out.track_id.astype(np.int64))
         run.pos.append(out.position)
     return run
@@ -181,11 +183,12 @@ def run_stonesoup(scans: list[Scan], config: TrackerConfig, budget_s: float) -> 
     number: dict[str, int] = {}  # Stone Soup's uuid track ids -> small ints
     it = iter(tracker)
     for k in range(len(scans)):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         _, tracks = next(it)
         elapsed = time.perf_counter() - t0
         spent += elapsed
         run.ms.append(1e3 * elapsed)
+        run.cpu_ms.append(1e3 * (time.process_time() - c0))
         tr = sorted(tracks, key=lambda t: t.id)
         run.ids.append(np.array([number.setdefault(t.id, len(number)) for t in tr], dtype=np.int64))
         run.pos.append(np.array([[t.state_vector[0, 0], t.state_vector[3, 0]] for t in tr]).reshape(-1, 2))
@@ -259,6 +262,7 @@ def bench_size(n: int, window_s: float, budget_s: float, seed: int, with_stoneso
     full = score(scans, ours, len(scans), warm)
     row = {"vehicles": n, "scans": len(scans), "detections_per_scan": round(float(k_det), 1),
            "ours_ms_full": float(np.mean(ours.ms)), "ours_p95_ms_full": _p95(ours.ms),
+           "ours_cpu_ms_full": float(np.mean(ours.cpu_ms)),
            "ours_err_m_full": full.err_m, "ours_false_full": full.false_tracks,
            "ours_missed_full": full.missed, "ours_switches_full": full.switches}
     if not with_stonesoup:
@@ -272,7 +276,9 @@ def bench_size(n: int, window_s: float, budget_s: float, seed: int, with_stoneso
     row.update({"stonesoup_scans": m, "stonesoup_cut_short": ss.stopped_early, "warmup_scans": warm_m,
                 "ours_ms": ours_ms, "ours_p95_ms": _p95(ours.ms[:m]),
                 "ratio": float(np.mean(ss.ms)) / ours_ms,
-                "stonesoup_ms": float(np.mean(ss.ms)), "stonesoup_p95_ms": _p95(ss.ms)})
+                "stonesoup_ms": float(np.mean(ss.ms)), "stonesoup_p95_ms": _p95(ss.ms),
+                "ours_cpu_ms": float(np.mean(ours.cpu_ms[:m])), "stonesoup_cpu_ms": float(np.mean(ss.cpu_ms)),
+                "cpu_ratio": float(np.mean(ss.cpu_ms)) / max(float(np.mean(ours.cpu_ms[:m])), 1e-9)})
     for who, sc in (("ours", s_ours), ("stonesoup", s_ss)):
         row.update({f"{who}_err_m": sc.err_m, f"{who}_false": sc.false_tracks, f"{who}_missed": sc.missed,
                     f"{who}_switches": sc.switches})
@@ -282,12 +288,13 @@ def bench_size(n: int, window_s: float, budget_s: float, seed: int, with_stoneso
 def _table(rows: list[dict]) -> str:
     cols = [("vehicles", "vehicles", "{:>8}"), ("det/scan", "detections_per_scan", "{:>8.0f}"),
             ("|scans", "scans", "{:>6}"), ("ms", "ours_ms_full", "{:>7.2f}"),
-            ("p95", "ours_p95_ms_full", "{:>7.2f}"),
+            ("p95", "ours_p95_ms_full", "{:>7.2f}"), ("cpu", "ours_cpu_ms_full", "{:>6.2f}"),
             ("err_m", "ours_err_m_full", "{:>6.2f}"), ("false", "ours_false_full", "{:>5.1f}"),
             ("miss", "ours_missed_full", "{:>5.1f}"), ("sw", "ours_switches_full", "{:>4}"),
             ("|common", "stonesoup_scans", "{:>7}"), ("ours_ms", "ours_ms", "{:>7.2f}"),
             ("SS_ms", "stonesoup_ms", "{:>9.1f}"), ("SS_p95", "stonesoup_p95_ms", "{:>9.1f}"),
-            ("ratio", "ratio", "{:>6.0f}"), ("err_m", "ours_err_m", "{:>6.2f}"),
+            ("ratio", "ratio", "{:>6.0f}"), ("cpu_r", "cpu_ratio", "{:>6.0f}"),
+            ("err_m", "ours_err_m", "{:>6.2f}"),
             ("SS_err", "stonesoup_err_m", "{:>6.2f}"),
             ("false", "ours_false", "{:>5.1f}"), ("SS_fal", "stonesoup_false", "{:>6.1f}"),
             ("miss", "ours_missed", "{:>5.1f}"), ("SS_mis", "stonesoup_missed", "{:>6.1f}"),
@@ -307,11 +314,12 @@ def _table(rows: list[dict]) -> str:
             cells.append(cell)
         lines.append(" ".join(cells))
     lines += ["",
-              "ms, p95: time per scan (ms). ratio = SS_ms / ours_ms on the common scans. '*': Stone Soup's",
-              "budget was spent and the window cut short. err_m: mean position error of confirmed tracks",
-              f"matched to truth within {MATCH_M:.0f} m after the warm-up ({WARMUP_S:.0f} s, or half a",
-              "window cut short); false / miss: unmatched tracks / vehicles per scan; sw: id switches",
-              "after the warm-up."]
+              "ms, p95: wall time per scan (ms); cpu: process CPU time per scan (ms), the steadier figure",
+              "on a busy machine. ratio = SS_ms / ours_ms on the common scans, cpu_r the same in CPU time.",
+              "'*': Stone Soup's budget was spent and the window cut short. err_m: mean position error of",
+              f"confirmed tracks matched to truth within {MATCH_M:.0f} m after the warm-up "
+              f"({WARMUP_S:.0f} s, or half a window cut", "short); false / miss: unmatched tracks / vehicles "
+              "per scan; sw: id switches after the warm-up."]
     return "\n".join(lines)
 
 
@@ -336,7 +344,8 @@ def main(argv: list[str] | None = None) -> int:
     print(_table(rows))
     keys = ("ours_ms", "stonesoup_ms", "ours_err_m", "stonesoup_err_m", "ours_p95_ms", "stonesoup_p95_ms",
             "ratio", "stonesoup_scans", "stonesoup_cut_short", "scans", "ours_switches", "stonesoup_switches",
-            "ours_ms_full", "ours_p95_ms_full", "ours_err_m_full", "ours_switches_full")
+            "ours_ms_full", "ours_p95_ms_full", "ours_err_m_full", "ours_switches_full", "ours_cpu_ms",
+            "stonesoup_cpu_ms", "cpu_ratio", "ours_cpu_ms_full")
     out = {"sizes": {str(r["vehicles"]): {k: _round(r[k]) for k in keys if k in r} for r in rows}}
     print(json.dumps(out))
     return 0

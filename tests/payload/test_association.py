@@ -142,6 +142,24 @@ def test_assign_many_components_matches_brute_force_per_component():
     assert a.cost.sum() + 10.0 * a.unmatched_tracks.size == pytest.approx(expected)
 
 
+def test_assign_large_components_match_brute_force():
+    # components beyond the enumerated size (5 x 6, dense) go to linear_sum_assignment; mixed with stars,
+    # lone pairs and small components in one problem
+    rng = np.random.default_rng(12)
+    for _ in range(5):
+        bt, bm = np.nonzero(rng.random((5, 6)) < 0.85)
+        bc = rng.uniform(0, 12, bt.size)
+        expected = _brute_gnn(5, 6, bt, bm, bc, 10.0)[0]
+        # plus a lone pair, a star and a 2 x 2 block, offset so they are separate components
+        extra_t = np.array([5, 6, 6, 7, 7, 8, 8])
+        extra_m = np.array([6, 7, 8, 9, 10, 9, 10])
+        extra_c = np.array([1.0, 2.0, 0.5, 1.0, 4.0, 3.0, 1.5])
+        expected += 1.0 + 0.5 + min(1.0 + 1.5, 4.0 + 3.0)
+        a = assign(9, 11, np.r_[bt, extra_t], np.r_[bm, extra_m], np.r_[bc, extra_c], 10.0)
+        assert a.cost.sum() + 10.0 * a.unmatched_tracks.size == pytest.approx(expected)
+        assert len(set(a.meas_idx.tolist())) == a.meas_idx.size
+
+
 def test_crossing_targets_are_assigned_to_the_right_measurements():
     # Two tracks crossing: at the crossing scan their predictions are 4 m apart, and each measurement
     # lies nearer its own track; nearest-neighbour per measurement would be ambiguous, GNN is not.
