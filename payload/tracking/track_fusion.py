@@ -305,6 +305,9 @@ class TrackFusion:
             if bad_u or not MIN_UAV_ID <= u <= MAX_UAV_ID:
                 raise ValueError(f"uav_id={u!r}: must be an integer in {MIN_UAV_ID}..{MAX_UAV_ID}")
             u = int(u)
+            missing = [a for a in ("t_s", "track_id", "state", "covariance") if not hasattr(b, a)]
+            if missing:
+                raise ValueError(f"tracks[{u}]: {type(b).__name__} has no {', '.join(missing)}")
             tb = float(b.t_s)
             if not np.isfinite(tb):
                 raise ValueError(f"tracks[{u}].t_s={b.t_s!r}: must be finite (s)")

@@ -137,6 +137,8 @@ def test_refuses_bad_input_naming_the_field():
         fus.step(1.0, {1: _batch(5.0, [A1], [(0, 0)])})
     with pytest.raises(ValueError, match=r"tracks\[1\]: track_id"):
         fus.step(1.0, {1: Batch(1.0, np.array([A1], np.uint64), np.zeros((1, 4)), np.zeros((1, 6, 6)))})
+    with pytest.raises(ValueError, match=r"tracks\[1\]: int has no t_s"):
+        fus.step(1.0, {1: 5})
     with pytest.raises(ValueError, match="twice"):
         fus.step(1.0, {1: _batch(1.0, [A1, A1], [(0, 0), (9, 9)])})
     fus.step(2.0, {1: a})
