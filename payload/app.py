@@ -194,6 +194,7 @@ class PayloadApp:
         self._link_up: bool | None = None
         self._local_seq = 0
         self._fused_seq = 0
+        self._loop_max_s = 0.0
         self.bus: Bus | None = None
         self.link: AutopilotLink | None = None
         self.last_fused: FusedTracks | None = None
@@ -267,10 +268,13 @@ class PayloadApp:
         wd = self.notifier.watchdog_interval_s
         next_watchdog = self.wall()
         assert self.bus is not None and self.link is not None
+        last = self.wall()
         while not self._stop.is_set():
             self.bus.wait(LOOP_WAIT_S)
             self.step()
             now = self.wall()
+            self._loop_max_s = max(self._loop_max_s, now - last)  # a stall shows on the status line
+            last = now
             if wd is not None and now >= next_watchdog:
                 self.notifier.watchdog()
                 next_watchdog = now + wd
@@ -279,6 +283,7 @@ class PayloadApp:
                 self.log.info("status: %s", line)
                 self.notifier.status(line[:200])
                 next_status = now + cfg.process.status_interval_s
+                self._loop_max_s = 0.0
 
     def step(self) -> None:
         """One pass: poll the link, take liveliness, peer tracks and detections, process due scans."""
@@ -572,7 +577,8 @@ class PayloadApp:
             f"peers={len(self._alive)}{sorted(self._alive)} fusing={list(fusing)} "
             f"peer_batches={c.peer_batches} peer_refused={_summary(c.refused_tracks)} "
             f"published_local={c.local_published} published_fused={c.fused_published} "
-            f"zenoh_dropped={bus['dropped']} errors={_summary(c.errors)}"
+            f"zenoh_dropped={bus['dropped']} errors={_summary(c.errors)} "
+            f"loop_max_ms={1e3 * self._loop_max_s:.0f}"
         )
 
 

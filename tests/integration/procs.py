@@ -193,8 +193,15 @@ def payload_config(
     connect: list[str],
     state_dir: Path,
     extra: str = "",
+    mavlink_extra: str = "",
 ) -> Path:
-    """Write a payload TOML for the tests (scouting off, loopback only)."""
+    """Write a payload TOML for the tests (scouting off, loopback only). ``extra``: more TOML tables.
+
+    Sped-up runs multiply the wall clock's jitter: at speed-up K, a process stalled 0.1 s by a busy
+    CPU is K/10 s late in message time, and an emulated vehicle stalled 50 ms leaves a K/20 s hole in
+    its pose streams. Tests pass ``SPEEDUP_SLACK``: the peers' time-out and the pose gap allowed are
+    widened to match (liveliness, not the time-out, is what removes a peer that stops; interpolating
+    an orbit at 25 m/s over 1.5 s is off by 0.35 m), and a detection waits longer for its pose."""
     text = f"""
 [uav]
 id = {uav_id}
@@ -202,6 +209,7 @@ swarm = "{swarm}"
 [mavlink]
 url = "{mavlink_url}"
 statustext_interval_s = 2.0
+{mavlink_extra}
 [zenoh]
 mode = "peer"
 listen = {json.dumps(listen)}
@@ -214,6 +222,11 @@ state_directory = "{state_dir}"
 """
     path.write_text(text)
     return path
+
+
+SPEEDUP_SLACK = "[fusion]\npeer_timeout_s = 4.0\n[pose]\nmax_gap_s = 1.5\nmax_wait_s = 2.0\n"
+# ... and the emulator, one Python process for every vehicle, is spared half its telemetry
+SPEEDUP_SLACK_MAVLINK = "stream_hz = 5.0\n"
 
 
 def payload_cmd(config: Path, *flags: str) -> list[str]:

@@ -22,6 +22,8 @@ import numpy as np
 import pytest
 
 from tests.integration.procs import (
+    SPEEDUP_SLACK,
+    SPEEDUP_SLACK_MAVLINK,
     ProcGroup,
     TrackRecorder,
     free_tcp_port,
@@ -34,8 +36,8 @@ from tests.integration.procs import (
 )
 from tests.integration.scoring import score_batches
 
-SPEEDUP = 10.0
-DURATION_S = 200.0  # sim seconds of the paper route
+SPEEDUP = 20.0
+DURATION_S = 170.0  # sim seconds of the paper route
 SETTLE_S = 30.0  # sim seconds before scoring (payload start, track initiation, confirmation)
 READY_TIMEOUT_S = 30.0
 pytestmark = pytest.mark.timeout(180)
@@ -48,7 +50,7 @@ def procs():
     group.close()
 
 
-def start_two_payloads(procs, tmp_path, swarm: str, udp_base: int, extra: str = ""):
+def start_two_payloads(procs, tmp_path, swarm: str, udp_base: int, extra: str = SPEEDUP_SLACK):
     """Two payloads (uav 1 listens, uav 2 listens and connects to uav 1); returns (procs, endpoints)."""
     ports = [free_tcp_port(), free_tcp_port()]
     eps = [loopback(p) for p in ports]
@@ -63,6 +65,7 @@ def start_two_payloads(procs, tmp_path, swarm: str, udp_base: int, extra: str = 
             connect=eps[:i],
             state_dir=tmp_path / f"state{i + 1}",
             extra=extra,
+            mavlink_extra=SPEEDUP_SLACK_MAVLINK,
         )
         payloads.append(procs.start(f"payload{i + 1}", payload_cmd(cfg)))
     for p in payloads:
