@@ -21,8 +21,10 @@ from groundlink.console import ConsoleAlert, ConsoleState
 __all__ = ["ConsoleApp"]
 
 _SEVERITY_STYLE = {0: "bold red", 1: "bold red", 2: "bold red", 3: "red", 4: "dark_orange", 5: "yellow"}
-ALERT_COLUMNS = ("Time", "Severity", "Level", "Track", "Behaviour", "Position", "From", "Ack")
-SYSTEM_COLUMNS = ("System", "Component", "Role", "Heartbeat age")
+# fixed widths (characters): the table never reflows while alerts arrive
+ALERT_COLUMNS = {"Time": 8, "Severity": 9, "Level": 10, "Track": 14, "Behaviour": 40, "Position": 18,
+                 "From": 8, "Ack": 12}
+SYSTEM_COLUMNS = {"System": 6, "Component": 9, "Role": 14, "Heartbeat age": 13}
 
 
 def _hms(wall_s: float) -> str:
@@ -77,11 +79,11 @@ class ConsoleApp(App):
 
     def on_mount(self) -> None:
         alerts = self.query_one("#alerts", DataTable)
-        for c in ALERT_COLUMNS:
-            alerts.add_column(c, key=c)
+        for c, width in ALERT_COLUMNS.items():
+            alerts.add_column(c, key=c, width=width)
         systems = self.query_one("#systems", DataTable)
-        for c in SYSTEM_COLUMNS:
-            systems.add_column(c, key=c)
+        for c, width in SYSTEM_COLUMNS.items():
+            systems.add_column(c, key=c, width=width)
         self.sub_title = f"listening on {self.listening_on}"
         self.refresh_tables()
         self.set_interval(0.25, self.refresh_tables)
@@ -111,7 +113,7 @@ class ConsoleApp(App):
     def _set_acked(self, index: int) -> None:
         alerts = self.query_one("#alerts", DataTable)
         row = self.state.rows(index)[0]
-        alerts.update_cell(str(index), "Ack", _ack_cell(row), update_width=True)
+        alerts.update_cell(str(index), "Ack", _ack_cell(row))
 
     def action_ack(self) -> None:
         alerts = self.query_one("#alerts", DataTable)

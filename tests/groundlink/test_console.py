@@ -200,6 +200,7 @@ def test_tui_in_tmux_shows_alerts_systems_and_acknowledgement():
     vehicle = None
     try:
         pid = tmux.pane_pid()
+        assert b"groundlink.console" in Path(f"/proc/{pid}/cmdline").read_bytes()  # the app, not a shell
         screen = tmux.wait_for(lambda s: re.search(r"listening on udpin:127\.0\.0\.1:\d+", s))
         port = int(re.search(r"listening on udpin:127\.0\.0\.1:(\d+)", screen).group(1))
         vehicle = Vehicle(VehicleConfig(instance=0, tcp_enabled=False, udpout=f"127.0.0.1:{port}"),
