@@ -526,11 +526,10 @@ class Run:
             raise RuntimeError("run: start() first")
         stop = stop if stop is not None else self._stop
         dur = self.config.duration_s
-
-        def done() -> bool:
-            return self._stop.is_set() or (dur is not None and self.elapsed_s() >= dur)
-
-        self.loop.run(stop, until=done)
+        if dur is not None:  # every scan and publication up to the duration, however late the loop runs
+            for u in self.uavs:
+                u.sensor.end_s = u.sensor.config.traffic_offset_s + dur
+        self.loop.run(stop, until=self._stop.is_set)
 
     def request_stop(self) -> None:
         self._stop.set()

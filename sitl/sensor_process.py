@@ -246,6 +246,7 @@ class UavSensor:
         self._k = math.ceil(start_s * config.rate_hz - 1e-9)
         self._seq = 0
         self._pending: list[tuple[float, int, Scan]] = []
+        self.end_s: float | None = None  # the UAV-clock time the sensor stops at (None: never)
         self.stats = {
             "scans": 0,
             "published": 0,
@@ -347,20 +348,26 @@ class SensorLoop:
         self.on_published = on_published
 
     def step(self) -> float:
-        """Publish what is due; return the wall seconds to wait before the next step (capped)."""
+        """Publish what is due (up to each sensor's ``end_s``); return the wall seconds to wait before the
+        next step (capped)."""
         wait = MAX_LOOP_WAIT_S
         for s in self.sensors:
-            for sc in s.due(s.pose.now_s()):
+            now = s.pose.now_s() if s.end_s is None else min(s.pose.now_s(), s.end_s)
+            for sc in s.due(now):
                 self.publish(sc.key, sc.payload)
                 if self.on_published is not None:
                     self.on_published(sc)
             wait = min(wait, s.pose.wall_s_until(s.next_event_s()))
         return max(wait, 0.0)
 
+    def finished(self) -> bool:
+        """Every sensor has an ``end_s`` and has published all it will (all up to it)."""
+        return all(s.end_s is not None and s.next_event_s() > s.end_s + 1e-9 for s in self.sensors)
+
     def run(self, stop: threading.Event, until: Callable[[], bool] | None = None) -> None:
-        """Step until ``stop`` is set or ``until()`` is true."""
+        """Step until ``stop`` is set, the sensors are :meth:`finished`, or ``until()`` is true."""
         while not stop.is_set():
             wait = self.step()
-            if until is not None and until():
+            if self.finished() or (until is not None and until()):
                 return
             stop.wait(wait)

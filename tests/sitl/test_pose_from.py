@@ -49,27 +49,29 @@ def emulated(flavour="ardupilot", **cfg):
 
 
 def check_against_truth(src: MavlinkPoseSource, truth: EmulatedPose, span_s: float = 3.0) -> int:
+    """Pose at the position samples' own times of the last ``span_s`` (so that the emulator's irregular
+    timing on a loaded machine does not enter): position and velocity to the wire's resolution, the sensor
+    rotation (attitude and gimbal interpolated to those times) to float32's."""
     assert wait_until(lambda: src.now_s() > span_s + 1.0, WAIT_S), src.missing() or src.stats
     hi = src.now_s()
-    n = 0
-    for t in np.linspace(hi - span_s, hi, 13):
-        t = round(float(t), 3)
+    times = [t for t in list(src._pos.t) if hi - span_s <= t <= hi]
+    assert len(times) >= 10, times
+    for t in times:
         p, e = src.pose_at(t), truth.pose_at(t)
         assert p is not None, f"no pose at {t} ({src.stats})"
-        assert np.linalg.norm(p.pos_enu - e.pos_enu) < 0.05  # 1e-7 deg, 1 mm, linear interpolation
-        assert np.linalg.norm(p.vel_enu - e.vel_enu) < 0.1  # cm/s on the wire
+        assert np.linalg.norm(p.pos_enu - e.pos_enu) < 0.02  # 1e-7 deg, 1 mm
+        assert np.linalg.norm(p.vel_enu - e.vel_enu) < 0.02  # cm/s
         assert np.abs(p.sensor_to_enu - e.sensor_to_enu).max() < 1e-5  # float32 quaternions
         assert abs(abs(float(p.vehicle_q @ e.vehicle_q)) - 1.0) < 1e-6
-        n += 1
-    return n
+    return len(times)
 
 
 def test_pose_from_an_ardupilot_vehicle_over_tcp_asks_for_its_streams():
     v, truth = emulated("ardupilot")  # streams off until asked (AUTOPILOTS.md)
-    with v, MavlinkPoseSource(v.addresses[0], origin=v.config.origin) as src:
+    with v, MavlinkPoseSource(v.addresses[0], origin=v.config.origin, max_gap_s=2.0) as src:
         assert src.target_system == 1 and src.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
         assert src.vehicle_type == mavlink.MAV_TYPE_FIXED_WING
-        assert check_against_truth(src, truth) == 13
+        assert check_against_truth(src, truth) >= 10
         assert src.stats["requests"] >= 1 and src.stats["gimbal"] > 10 and not src.uses_virtual_gimbal
         assert src.stats["virtual_gimbal_poses"] == 0
         # a second GCS-like link counted on the vehicle: ours
@@ -79,10 +81,15 @@ def test_pose_from_an_ardupilot_vehicle_over_tcp_asks_for_its_streams():
 def test_pose_from_a_px4_vehicle_over_udp_with_its_unix_clock():
     port = free_port(socket.SOCK_DGRAM)
     v, truth = emulated("px4", frame="multirotor", tcp_enabled=False, udpout=f"127.0.0.1:{port}")
-    with v, MavlinkPoseSource(f"udpin:127.0.0.1:{port}", origin=v.config.origin, need_unix_time=True) as src:
+    with (
+        v,
+        MavlinkPoseSource(
+            f"udpin:127.0.0.1:{port}", origin=v.config.origin, need_unix_time=True, max_gap_s=2.0
+        ) as src,
+    ):
         assert src.autopilot == mavlink.MAV_AUTOPILOT_PX4 and src.vehicle_type == mavlink.MAV_TYPE_QUADROTOR
         assert src.unix_offset_s == pytest.approx(v.clock.unix_at_boot_s, abs=2e-3)
-        assert check_against_truth(src, truth) == 13
+        assert check_against_truth(src, truth) >= 10
 
 
 def test_start_times_out_naming_what_is_missing():
@@ -223,4 +230,5 @@ def test_run_with_pose_from_publishes_detections_around_the_real_vehicle():
         e = truth.pose_at(b.t_s)  # the vehicle's own truth at the measurement time (boot clock)
         est = e.pos_enu + spherical_to_enu(b.range_m, b.azimuth_rad, b.elevation_rad, e.sensor_to_enu)
         car = traffic["car"].state_at(np.array([b.t_s - offset]))[0][0]
-        assert np.linalg.norm(est[0, :2] - car) < 0.1
+        # wire resolution and the chord of a 1 s gap at most on the 500 m orbit: centimetres to decimetres
+        assert np.linalg.norm(est[0, :2] - car) < 0.25

@@ -325,7 +325,7 @@ def test_two_px4_multirotors_follow_the_weaver_until_the_duration(tmp_path, caps
         rows = list(csv.DictReader(fh))
     per_uav = {u: [r for r in rows if r["uav_id"] == u] for u in ("1", "2")}
     for u, rs in per_uav.items():
-        assert len(rs) >= 39, u  # 2 Hz for 20 s, the weaver always in view
+        assert len(rs) == 40, u  # 0 .. 19.5 s at 2 Hz (20.0 s would publish after the end), weaver in view
         for r in rs:
             assert r["vehicle_id"] == "weaver" and float(r["t_s"]) == float(r["traffic_t_s"])  # boot clock
             # the gimbal follows the weaver: it sits on the boresight

@@ -340,3 +340,16 @@ def test_bad_sensor_config_is_refused_naming_the_field(kw, field):
     base = {"uav_id": 1}
     with pytest.raises(ValueError, match=field):
         SensorConfig(**(base | kw))
+
+
+def test_loop_ends_at_the_end_time_with_everything_due_by_then_however_late_it_runs():
+    traffic = fixture_traffic()
+    clock = SimClock(manual=True)
+    sensor = make_sensor(traffic, EARTH, clock=clock)[0]
+    sensor.end_s = 5.0
+    sent = []
+    loop = SensorLoop([sensor], lambda k, p: sent.append(decode_detection_batch(p)))
+    clock.set(50.0)  # the loop wakes long after the end
+    loop.step()
+    assert loop.finished()
+    assert [b.t_s for b in sent] == [0.5 * k for k in range(10)]  # 5.0 s would be published at 5.1 s
