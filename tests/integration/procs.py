@@ -71,8 +71,9 @@ class Proc:
         self.name = name
         self.args = args
         full_env = dict(os.environ)
+        for name in ("NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID", "JOURNAL_STREAM"):
+            full_env.pop(name, None)  # only what the test gives
         full_env.update(env or {})
-        full_env.pop("NOTIFY_SOCKET", None)
         self.popen = subprocess.Popen(
             args,
             stdout=subprocess.PIPE,
