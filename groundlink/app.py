@@ -1,0 +1,479 @@
+"""The ground link process (``groundwatch-groundlink run``): fused tracks in, behaviours live, alerts out.
+
+One loop on one thread (zenoh callbacks only queue, payload.adapters.zenoh_bus):
+
+1. **Input.** Every UAV's fused tracks (``groundwatch/<swarm>/uav/*/tracks/fused``,
+   :class:`~payload.wire.TrackBatch`), decoded and checked against their key; a bad message is
+   refused and counted by reason, never a crash.
+2. **One ground picture.** The fused track ids are global (payload.tracking.track_fusion: every UAV
+   gives the same vehicle the same id), so the same id from several UAVs is one vehicle. Per track
+   the estimates are kept in time order and an estimate not after the track's newest one (the same
+   (id, t) from another UAV, or a late one) is a duplicate, counted and dropped.
+3. **The chain, online on the message clock** (groundlink.chain ``live_step``): smoothing of the
+   fused estimates, recognise() (modes, mode strings, behaviour rules) and alert extraction at each
+   (track, behaviour)'s first appearance, decided once the profile's decision lag has passed.
+   Time is the messages' ``t_s``, never the wall clock.
+4. **Track end.** A track without an estimate for ``tracks.timeout_s`` of message time (against the
+   newest message time seen) is flushed through the chain (its last samples decided), closed in the
+   record, then forgotten.
+5. **Alerts** (groundlink.alerting.Alerter): repeats suppressed (groundlink.alerts.RepeatFilter),
+   the alert written and committed to the record, then sent as STATUSTEXT to the GCS links and every
+   UAV's autopilot (groundlink.adapters.mavlink_out) and published on Zenoh as the structured Alert
+   (groundlink.adapters.zenoh_alerts). With ``mavlink.roi``, the UAV that last published the
+   vehicle (if it is one of ``mavlink.uavs``) is told to point its gimbal at it
+   (MAV_CMD_DO_SET_ROI_LOCATION) for alerts of ``mavlink.roi_level`` or above.
+6. **Record** (groundlink.record, SQLite WAL): the alerts and behaviours, and every track's history
+   decimated to ``record.decimate_s``. A restarted ground link opens the same record and carries on:
+   the repeat filter is seeded from the record's alerts, alerts written but never marked sent are sent
+   again, and ``seq`` continues.
+
+Health: ``READY=1`` (sd_notify, payload.adapters.sd_notify) and a ``READY`` log line once the
+record, bus, subscription and MAVLink links are up; ``WATCHDOG=1`` from the loop; a status line with
+the counters every ``process.status_interval_s`` (also ``STATUS=``). SIGTERM/SIGINT stop the loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+import tomllib
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pymap3d
+
+from groundlink.adapters.mavlink_out import MavlinkOut
+from groundlink.adapters.zenoh_alerts import ZenohAlerts
+from groundlink.adapters.zenoh_in import FusedTracksIn, decode_fused
+from groundlink.alerting import Alerter
+from groundlink.alerts import LEVEL_RANK, RaisedBehaviour, RepeatFilter
+from groundlink.chain import Alert as ChainAlert
+from groundlink.chain import LiveConfig, LiveTrack, live_flush, live_step
+from groundlink.config import Config, ConfigError, load_config
+from groundlink.record import Record
+from payload import keys, wire
+from payload.adapters.sd_notify import Notifier
+from payload.adapters.zenoh_bus import Bus
+
+__all__ = ["Counters", "GroundLinkApp", "main", "setup_logging"]
+
+LOGGER_NAME = "groundlink.app"
+ROOT_LOGGER = "groundlink"
+LOOP_WAIT_S = 0.05  # longest sleep of the loop
+DRAIN_PER_STEP = 32  # batches handled per pass, so that the watchdog and status keep their pace
+RX_CAPACITY = 8192  # fused batches queued (2 UAVs x 2 Hz: more than half an hour of stall)
+EXIT_OK, EXIT_FAILURE, EXIT_CONFIG = 0, 1, 2
+_PRIORITY = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3, logging.CRITICAL: 2}
+
+
+@dataclass
+class Counters:
+    """The process's counters (status line); refusals and errors by reason."""
+
+    batches: int = 0
+    estimates: int = 0
+    duplicates: int = 0
+    tracks_opened: int = 0
+    tracks_closed: int = 0
+    raised: int = 0
+    alerts: int = 0
+    roi_sent: int = 0
+    resent: int = 0
+
+    def __post_init__(self) -> None:
+        self.refused: Counter[str] = Counter()
+        self.errors: Counter[str] = Counter()
+
+
+@dataclass
+class _Track:
+    live: LiveTrack
+    last_t_s: float
+    seen_by: int  # the UAV that published its newest estimate
+
+
+def _summary(c: Counter[str]) -> str:
+    items = sorted((k, v) for k, v in c.items() if v)
+    return ",".join(f"{k}={v}" for k, v in items) if items else "0"
+
+
+class GroundLinkApp:
+    """The ground link loop (module doc). Build, then :meth:`run` (returns the exit code); or, in
+    tests, :meth:`start`, :meth:`on_sample` / :meth:`step`, :meth:`shutdown`.
+
+    Args:
+        config: the validated configuration.
+        notifier: sd_notify sender (default from the environment).
+        logger: default ``logging.getLogger("groundlink.app")``.
+        wall: monotonic wall clock (status, watchdog only; never in the algorithms).
+        use_bus: open the Zenoh bus (False: inputs only through :meth:`on_sample`, no Zenoh alerts).
+    """
+
+    def __init__(
+        self,
+        config: Config,
+        *,
+        notifier: Notifier | None = None,
+        logger: logging.Logger | None = None,
+        wall: Callable[[], float] = time.monotonic,
+        use_bus: bool = True,
+    ):
+        self.config = config
+        self.log = logger if logger is not None else logging.getLogger(LOGGER_NAME)
+        self.notifier = notifier if notifier is not None else Notifier()
+        self.wall = wall
+        self.use_bus = use_bus
+        self.swarm = config.swarm.name
+        self.live_config: LiveConfig = config.recognition.live_config()
+        self.counters = Counters()
+        self.tracks: dict[int, _Track] = {}
+        self.t_latest_s: float | None = None
+        self.record: Record | None = None
+        self.bus: Bus | None = None
+        self.mavlink: MavlinkOut | None = None
+        self.alerter: Alerter | None = None
+        self._stop = threading.Event()
+        self._logged: dict[str, float] = {}
+        self._loop_max_s = 0.0
+        self._roi_rank = LEVEL_RANK[config.mavlink.roi_level]
+        self._uav_sysids = {u.sysid for u in config.mavlink.uavs}
+
+    # ------------------------------------------------------------------------------- lifecycle
+
+    def request_stop(self, *_: object) -> None:
+        """Ask the loop to stop (safe from a signal handler)."""
+        self._stop.set()
+
+    def run(self) -> int:
+        """Start, loop until :meth:`request_stop`, shut down. 0 on a clean stop, 1 if start-up failed."""
+        try:
+            self.start()
+        except Exception as exc:  # start-up failures end the process: systemd restarts it
+            self.log.error("start-up failed: %s", exc)
+            self.shutdown()
+            return EXIT_FAILURE
+        try:
+            self._loop()
+        finally:
+            self.shutdown()
+        return EXIT_OK
+
+    def start(self) -> None:
+        """Open the record, the MAVLink links, the bus and the subscription; send what a previous run
+        wrote but never sent; then READY."""
+        cfg = self.config
+        self.record = Record(cfg.record.path, decimate_s=cfg.record.decimate_s, note=f"pid {os.getpid()}")
+        self.mavlink = MavlinkOut(cfg.mavlink.out_config()).start()
+        senders: list[Any] = [self.mavlink]
+        if self.use_bus:
+            self.bus = Bus(cfg.zenoh.settings()).open()
+            self.rx = FusedTracksIn(self.bus, self.swarm, RX_CAPACITY)
+            if cfg.alerts.zenoh:
+                senders.append(ZenohAlerts(self.bus, self.swarm))
+        self.alerter = Alerter(self.record, senders, RepeatFilter(cfg.alerts.repeat_interval_s))
+        pending = self.alerter.resend_pending()
+        self.counters.resent = len(pending)
+        if pending:
+            self.log.warning("re-sent %d alert(s) a previous run wrote but never sent: seq %s",
+                             len(pending), [a.seq for a in pending])
+        z = cfg.zenoh
+        self.log.info(
+            "READY swarm=%s record=%s next_seq=%d runs=%d zid=%s zenoh=%s listen=%s connect=%s "
+            "gcs=%s uavs=%s",
+            self.swarm, cfg.record.path, self.record.next_seq(), len(self.record.runs()),
+            self.bus.zid() if self.bus is not None else "-", z.mode, list(z.listen), list(z.connect),
+            list(cfg.mavlink.gcs_urls), [u.sysid for u in cfg.mavlink.uavs],
+        )
+        self.notifier.ready(f"swarm {self.swarm}: listening for fused tracks")
+
+    def shutdown(self) -> None:
+        self.notifier.stopping()
+        for name, closer in (("bus", self.bus), ("mavlink", self.mavlink)):
+            if closer is None:
+                continue
+            try:
+                closer.close() if name == "bus" else closer.stop()  # type: ignore[union-attr]
+            except Exception as exc:  # never let a close hide the exit
+                self.log.warning("closing the %s: %s", name, exc)
+        self.bus = self.mavlink = None
+        if self.record is not None:
+            self.log.info("stopped: %s", self.status_line())
+            self.record.close()
+            self.record = None
+        self.notifier.close()
+
+    # ------------------------------------------------------------------------------- the loop
+
+    def _loop(self) -> None:
+        cfg = self.config
+        next_status = self.wall() + cfg.process.status_interval_s
+        wd = self.notifier.watchdog_interval_s
+        next_watchdog = self.wall()
+        last = self.wall()
+        assert self.bus is not None
+        while not self._stop.is_set():
+            self.bus.wait(LOOP_WAIT_S)
+            self.step()
+            now = self.wall()
+            self._loop_max_s = max(self._loop_max_s, now - last)
+            last = now
+            if wd is not None and now >= next_watchdog:
+                self.notifier.watchdog()
+                next_watchdog = now + wd
+            if now >= next_status:
+                line = self.status_line()
+                self.log.info("status: %s", line)
+                self.notifier.status(line[:200])
+                next_status = now + cfg.process.status_interval_s
+                self._loop_max_s = 0.0
+
+    def step(self) -> int:
+        """One pass over the queued fused batches (at most DRAIN_PER_STEP); returns how many."""
+        samples = self.rx.drain(DRAIN_PER_STEP) if self.bus is not None else []
+        for s in samples:
+            self.on_sample(s.key, s.payload)
+        return len(samples)
+
+    # ------------------------------------------------------------------------------- input
+
+    def _warn_once_per(self, key: str, msg: str, *args: object) -> None:
+        now = self.wall()
+        if now - self._logged.get(key, -1e18) >= self.config.process.status_interval_s:
+            self._logged[key] = now
+            self.log.warning(msg, *args)
+
+    def _refuse(self, reason: str, detail: str) -> None:
+        self.counters.refused[reason] += 1
+        self._warn_once_per(f"refused:{reason}", "fused tracks refused (%s): %s", reason, detail)
+
+    def _error(self, what: str, exc: BaseException) -> None:
+        self.counters.errors[what] += 1
+        self._warn_once_per(f"error:{what}", "%s failed: %s: %s", what, type(exc).__name__, exc)
+
+    def on_sample(self, key: str, payload: bytes) -> None:
+        """One received sample: decode, check, take its tracks into the picture, close stale tracks."""
+        try:
+            msg = decode_fused(key, payload, self.swarm)
+        except (wire.WireError, keys.KeySpaceError) as err:
+            self._refuse(str(err.reason), f"{key}: {err}")
+            return
+        try:
+            self.on_batch(msg)
+        except Exception as exc:  # noqa: BLE001 -- one bad batch must not stop the ground link
+            self._error("batch", exc)
+
+    def on_batch(self, batch: wire.TrackBatch) -> None:
+        """The tracks of one fused batch (module doc, steps 2-6)."""
+        c = self.counters
+        c.batches += 1
+        t = float(batch.t_s)
+        if self.t_latest_s is None or t > self.t_latest_s:
+            self.t_latest_s = t
+        kept: list[int] = []
+        for j, tid_raw in enumerate(batch.track_id.tolist()):
+            tid = int(tid_raw)
+            tr = self.tracks.get(tid)
+            if tr is not None and t <= tr.last_t_s:
+                c.duplicates += 1  # the same (id, t) from another UAV, or a late estimate
+                continue
+            if tr is None:
+                if len(self.tracks) >= self.config.tracks.max_tracks:
+                    self._refuse("too_many_tracks", f"track {tid}: {len(self.tracks)} tracks held already")
+                    continue
+                tr = self.tracks[tid] = _Track(LiveTrack(str(tid)), t, batch.uav_id)
+                c.tracks_opened += 1
+            c.estimates += 1
+            tr.last_t_s, tr.seen_by = t, batch.uav_id
+            try:
+                tr.live, alerts = live_step(tr.live, t, batch.state[j], batch.covariance[j], self.live_config)
+            except ValueError as exc:
+                self._error("chain", exc)
+                continue
+            kept.append(j)
+            for a in alerts:
+                self._raise(tid, a)
+        if kept and self.record is not None:
+            idx = np.array(kept)
+            st = batch.state[idx]
+            try:
+                ids = [int(batch.track_id[j]) for j in kept]
+                self.record.add_fused_batch(t, ids, st[:, [0, 3]], st[:, [1, 4]])
+            except Exception as exc:  # noqa: BLE001 -- the history is not worth stopping the alerts for
+                self._error("record_history", exc)
+        self.close_stale()
+
+    def close_stale(self) -> list[int]:
+        """Close the tracks without an estimate for ``tracks.timeout_s`` of message time (module doc)."""
+        if self.t_latest_s is None:
+            return []
+        limit = self.t_latest_s - self.config.tracks.timeout_s
+        stale = [tid for tid, tr in self.tracks.items() if tr.last_t_s < limit]
+        for tid in stale:
+            tr = self.tracks.pop(tid)
+            try:
+                tr.live, alerts = live_flush(tr.live, self.live_config)
+            except ValueError as exc:
+                self._error("chain", exc)
+                alerts = []
+            for a in alerts:
+                self._raise(tid, a)
+            if self.record is not None:
+                try:
+                    self.record.close_track(tid, tr.last_t_s)
+                except Exception as exc:  # noqa: BLE001
+                    self._error("record_close", exc)
+            self.counters.tracks_closed += 1
+        if stale and self.alerter is not None:
+            self.alerter.repeat.prune(self.t_latest_s)
+        return stale
+
+    # ------------------------------------------------------------------------------- alerts
+
+    def _raise(self, track_id: int, a: ChainAlert) -> None:
+        o = self.config.origin
+        lat, lon, _ = pymap3d.enu2geodetic(a.x_m, a.y_m, 0.0, o.lat_deg, o.lon_deg, o.alt_m)
+        self.counters.raised += 1
+        try:
+            raised = RaisedBehaviour(track_id, a.t_s, a.behaviour, a.level, a.x_m, a.y_m, float(lat),
+                                     float(lon), dict(a.evidence))
+            assert self.alerter is not None
+            alert = self.alerter.on_raised(raised)
+        except Exception as exc:  # noqa: BLE001 -- counted and logged; the loop goes on
+            self._error("alert", exc)
+            return
+        if alert is None:
+            return
+        self.counters.alerts += 1
+        self.log.warning("ALERT seq=%d %s (t_s=%.1f)", alert.seq, alert.text, alert.t_s)
+        tr = self.tracks.get(track_id)
+        uav = tr.seen_by if tr is not None else None
+        if (self.config.mavlink.roi and LEVEL_RANK[alert.level] >= self._roi_rank and uav in self._uav_sysids
+                and self.mavlink is not None):
+            try:
+                self.mavlink.send_roi(uav, alert.lat_deg, alert.lon_deg, o.alt_m)
+                self.counters.roi_sent += 1
+                self.log.info("ROI: uav %d told to point its gimbal at track %d", uav, track_id)
+            except Exception as exc:  # noqa: BLE001
+                self._error("roi", exc)
+
+    # ------------------------------------------------------------------------------- health
+
+    def status_line(self) -> str:
+        """One line of counters: batches in, refused by reason, tracks, alerts, links."""
+        c = self.counters
+        bus = self.bus.stats() if self.bus is not None and self.bus.is_open else {"dropped": 0, "queued": 0}
+        al = self.alerter
+        links = self.mavlink.link_states() if self.mavlink is not None else {}
+        t_last = "-" if self.t_latest_s is None else f"{self.t_latest_s:.3f}"
+        return (
+            f"swarm={self.swarm} t_last={t_last} batches_in={c.batches} estimates={c.estimates} "
+            f"duplicates={c.duplicates} refused={_summary(c.refused)} tracks_open={len(self.tracks)} "
+            f"tracks_opened={c.tracks_opened} tracks_closed={c.tracks_closed} raised={c.raised} "
+            f"alerts={c.alerts} suppressed={al.repeat.suppressed if al else 0} "
+            f"send_failures={al.send_failures if al else 0} resent={c.resent} roi={c.roi_sent} "
+            f"links_up={sum(links.values())}/{len(links)} zenoh_queued={bus.get('queued', 0)} "
+            f"zenoh_dropped={bus['dropped']} errors={_summary(c.errors)} "
+            f"loop_max_ms={1e3 * self._loop_max_s:.0f}"
+        )
+
+
+# ----------------------------------------------------------------------------------- command line
+
+
+class _JournalFormatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        return f"<{_PRIORITY.get(record.levelno, 6)}>" + super().format(record).replace("\n", " | ")
+
+
+def setup_logging(level: str = "info", stream=None) -> logging.Logger:
+    """Lines on stdout (``<N>`` journal priorities under systemd, as payload.logs), for every
+    ``groundlink.*`` logger; returns the process logger."""
+    logger = logging.getLogger(ROOT_LOGGER)
+    logger.handlers.clear()
+    logger.propagate = False
+    handler = logging.StreamHandler(stream if stream is not None else sys.stdout)
+    if os.environ.get("JOURNAL_STREAM"):
+        handler.setFormatter(_JournalFormatter("%(message)s"))
+    else:
+        fmt = "%(asctime)s.%(msecs)03d %(levelname)s %(message)s"
+        handler.setFormatter(logging.Formatter(fmt, "%H:%M:%S"))
+    logger.addHandler(handler)
+    logger.setLevel(level.upper())
+    return logging.getLogger(LOGGER_NAME)
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="groundwatch-groundlink run",
+        description="groundwatch ground link: fused tracks in, behaviours, STATUSTEXT and Zenoh alerts out.",
+    )
+    ap.add_argument("--config", metavar="FILE", help="TOML configuration (systemd/groundlink.example.toml)")
+    ap.add_argument("--record", metavar="DB", help="record.path, the SQLite record")
+    ap.add_argument("--swarm", metavar="NAME", help="swarm.name")
+    ap.add_argument("--zenoh-listen", action="append", metavar="EP", help="zenoh.listen endpoint (repeat)")
+    ap.add_argument("--zenoh-connect", action="append", metavar="EP", help="zenoh.connect endpoint (repeat)")
+    ap.add_argument("--gcs", action="append", metavar="URL", help="mavlink.gcs_urls entry (repeat)")
+    ap.add_argument("--log-level", choices=("debug", "info", "warning", "error"), help="process.log_level")
+    ap.add_argument("--status-interval", type=float, metavar="S", help="process.status_interval_s")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                    help="any field, VALUE in TOML syntax (repeat)")
+    ap.add_argument("--check", action="store_true", help="validate the configuration and exit")
+    return ap
+
+
+def _toml_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare word: a string
+
+
+def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """``{"section.field": value}`` from the parsed flags (ConfigError for a malformed ``--set``)."""
+    out: dict[str, Any] = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or "." not in key:
+            raise ConfigError("--set", item, "must be SECTION.FIELD=VALUE")
+        out[key.strip()] = _toml_value(value.strip())
+    simple = {
+        "record.path": args.record, "swarm.name": args.swarm, "zenoh.listen": args.zenoh_listen,
+        "zenoh.connect": args.zenoh_connect, "mavlink.gcs_urls": args.gcs,
+        "process.log_level": args.log_level, "process.status_interval_s": args.status_interval,
+    }
+    out.update({k: v for k, v in simple.items() if v is not None})
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``groundwatch-groundlink run [flags]``. Exit status: 0 after a clean stop or a good ``--check``;
+    2 a refused configuration (field: value: reason); 1 a start-up failure (systemd restarts)."""
+    args = _parser().parse_args(argv)
+    try:
+        config = load_config(args.config, overrides_from_args(args))
+    except ConfigError as err:
+        print(f"groundwatch-groundlink: configuration refused: {err}", file=sys.stderr, flush=True)
+        return EXIT_CONFIG
+    if args.check:
+        print(f"groundwatch-groundlink: configuration good (swarm {config.swarm.name}, "
+              f"record {config.record.path})")
+        return EXIT_OK
+    log = setup_logging(config.process.log_level)
+    app = GroundLinkApp(config, logger=log)
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, app.request_stop)
+    log.info("groundwatch-groundlink starting: swarm %s, config %s", config.swarm.name,
+             args.config or "(flags only)")
+    return app.run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,370 @@
+"""The ground link's configuration: a TOML file (documented field by field in
+``systemd/groundlink.example.toml``), overridden by ``--set SECTION.FIELD=VALUE`` flags, validated once.
+
+Sections and what reads them::
+
+    [swarm]        name                                     the Zenoh keys (payload.keys)
+    [origin]       lat_deg, lon_deg, alt_m                  ENU -> WGS-84 of alert positions (payload.config)
+    [zenoh]        mode, listen, connect, scouting          the bus (payload.config.ZenohSection)
+    [mavlink]      gcs_urls, uavs, system_id, roi, ...      groundlink.adapters.mavlink_out
+    [recognition]  profile, behaviours, every_samples, ...  groundlink.chain.LiveConfig
+    [alerts]       repeat_interval_s, zenoh                 groundlink.alerts.RepeatFilter, Zenoh alerts
+    [tracks]       timeout_s                                when a track is closed (message time)
+    [record]       path, decimate_s                         groundlink.record.Record
+    [process]      status_interval_s, log_level
+
+Every field has a default except ``record.path`` and at least one MAVLink destination (``mavlink.gcs_urls``
+or ``mavlink.uavs``). Unknown sections and fields are refused. A refusal is a
+:class:`payload.config.ConfigError` (a ValueError) reading ``"<section>.<field>: <value>: <reason>"``,
+e.g. ``"tracks.timeout_s: -1.0: must be > 0.0"``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from groundlink.adapters.mavlink_links import parse_mavlink_url
+from groundlink.adapters.mavlink_out import MavlinkOutConfig, UavEndpoint
+from groundlink.behaviours import load_library
+from groundlink.chain import LiveConfig
+from groundlink.profile import load_profile
+from payload.config import ConfigError, OriginSection, ZenohSection
+from payload.keys import KeySpaceError, swarm_prefix
+
+__all__ = [
+    "AlertsSection",
+    "Config",
+    "ConfigError",
+    "MavlinkSection",
+    "ProcessSection",
+    "RecognitionSection",
+    "RecordSection",
+    "SwarmSection",
+    "TracksSection",
+    "load_config",
+    "parse_config",
+]
+
+LOG_LEVELS = ("debug", "info", "warning", "error")
+ROI_LEVELS = ("suspicious", "worrying")
+
+
+# ----------------------------------------------------------------------------- value checks
+
+
+def _number(name: str, v: object, lo: float | None = None, hi: float | None = None, *,
+            lo_open: bool = False, integer: bool = False) -> float | int:
+    kind = "an integer" if integer else "a number"
+    ok_type = isinstance(v, int) if integer else isinstance(v, int | float)
+    if isinstance(v, bool) or not ok_type:
+        raise ConfigError(name, v, f"must be {kind}")
+    if not integer and not math.isfinite(v):
+        raise ConfigError(name, v, "must be finite")
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise ConfigError(name, v, f"must be {'>' if lo_open else '>='} {lo}")
+    if hi is not None and v > hi:
+        raise ConfigError(name, v, f"must be <= {hi}")
+    return int(v) if integer else float(v)
+
+
+def _set_number(obj: object, section: str, name: str, lo=None, hi=None, **kw) -> None:
+    object.__setattr__(obj, name, _number(f"{section}.{name}", getattr(obj, name), lo, hi, **kw))
+
+
+def _bool(name: str, v: object) -> bool:
+    if not isinstance(v, bool):
+        raise ConfigError(name, v, "must be true or false")
+    return v
+
+
+def _str(name: str, v: object) -> str:
+    if not isinstance(v, str):
+        raise ConfigError(name, v, "must be a string")
+    return v
+
+
+def _reason(exc: Exception) -> str:
+    """The reason part of another module's ValueError (``"f=v: reason"`` -> ``"reason"``)."""
+    text = str(exc)
+    head, sep, tail = text.partition(": ")
+    return tail if sep and "=" in head else text
+
+
+# ----------------------------------------------------------------------------- sections
+
+
+@dataclass(frozen=True)
+class SwarmSection:
+    """``[swarm]``: ``name``, the swarm's key segment (``groundwatch/<name>/...``), as the payloads'
+    ``uav.swarm``."""
+
+    name: str = "groundwatch"
+
+    def __post_init__(self) -> None:
+        try:
+            swarm_prefix(_str("swarm.name", self.name))
+        except KeySpaceError as exc:
+            raise ConfigError("swarm.name", self.name, exc.why) from None
+
+
+@dataclass(frozen=True)
+class MavlinkSection:
+    """``[mavlink]``: where alerts go and the ground link's MAVLink identity (example file).
+
+    ``gcs_urls``: ground control station links (``udpout:HOST:PORT``, ``udpin:HOST:PORT``,
+    ``tcp:HOST:PORT``); ``uavs``: one table per UAV ``{sysid, url, compid = 1}``; ``roi``: point the
+    gimbal of the UAV that sees a vehicle of level ``roi_level`` or above at it.
+    """
+
+    gcs_urls: tuple[str, ...] = ()
+    uavs: tuple[UavEndpoint, ...] = ()
+    system_id: int = 250
+    component_id: int = 191
+    heartbeat_hz: float = 1.0
+    roi: bool = False
+    roi_level: str = "worrying"
+    roi_attempts: int = 3
+    roi_ack_timeout_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.gcs_urls, str) or not isinstance(self.gcs_urls, list | tuple):
+            why = "must be a list of URLs like 'udpout:127.0.0.1:14550'"
+            raise ConfigError("mavlink.gcs_urls", self.gcs_urls, why)
+        for i, url in enumerate(self.gcs_urls):
+            try:
+                parse_mavlink_url(_str(f"mavlink.gcs_urls[{i}]", url), f"gcs_urls[{i}]")
+            except ValueError as exc:
+                if isinstance(exc, ConfigError):
+                    raise
+                raise ConfigError(f"mavlink.gcs_urls[{i}]", url, _reason(exc)) from None
+        object.__setattr__(self, "gcs_urls", tuple(self.gcs_urls))
+        object.__setattr__(self, "uavs", tuple(self._uav(i, u) for i, u in enumerate(self.uavs)))
+        _bool("mavlink.roi", self.roi)
+        if self.roi_level not in ROI_LEVELS:
+            raise ConfigError("mavlink.roi_level", self.roi_level, f"must be one of {', '.join(ROI_LEVELS)}")
+        _set_number(self, "mavlink", "heartbeat_hz", 0.0, 50.0, lo_open=True)
+        _set_number(self, "mavlink", "roi_ack_timeout_s", 0.0, 60.0, lo_open=True)
+        for name, lo, hi in (("system_id", 1, 254), ("component_id", 1, 255), ("roi_attempts", 1, 100)):
+            _set_number(self, "mavlink", name, lo, hi, integer=True)
+        try:
+            self.out_config()
+        except ValueError as exc:
+            name = str(exc).split("=", 1)[0].split(" ", 1)[0]
+            value = getattr(self, name, None) if hasattr(self, name) else None
+            raise ConfigError(f"mavlink.{name}", value, _reason(exc)) from None
+
+    @staticmethod
+    def _uav(i: int, u: object) -> UavEndpoint:
+        if isinstance(u, UavEndpoint):
+            return u
+        where = f"mavlink.uavs[{i}]"
+        if not isinstance(u, Mapping):
+            raise ConfigError(where, u, "must be a table {sysid = N, url = 'tcp:HOST:PORT'}")
+        unknown = set(u) - {"sysid", "url", "compid"}
+        if unknown:
+            raise ConfigError(f"{where}.{sorted(unknown)[0]}", u[sorted(unknown)[0]],
+                              "unknown field (known: compid, sysid, url)")
+        for key in ("sysid", "url"):
+            if key not in u:
+                raise ConfigError(f"{where}.{key}", None, "required (no default)")
+        try:
+            url = _str(f"{where}.url", u["url"])
+            return UavEndpoint(sysid=u["sysid"], url=url, compid=u.get("compid", 1))
+        except ConfigError:
+            raise
+        except ValueError as exc:
+            name = str(exc).split("=", 1)[0].split(".")[-1].split("[")[0]
+            name = name if name in ("sysid", "compid") else "url"
+            raise ConfigError(f"{where}.{name}", u.get(name), _reason(exc)) from None
+
+    def out_config(self) -> MavlinkOutConfig:
+        """The :class:`MavlinkOutConfig` of this section."""
+        return MavlinkOutConfig(
+            gcs_urls=self.gcs_urls, uavs=self.uavs, system_id=self.system_id, component_id=self.component_id,
+            heartbeat_hz=self.heartbeat_hz, roi_enabled=self.roi, roi_attempts=self.roi_attempts,
+            roi_ack_timeout_s=self.roi_ack_timeout_s,
+        )
+
+
+@dataclass(frozen=True)
+class RecognitionSection:
+    """``[recognition]``: the live chain (groundlink.chain.LiveConfig). ``profile`` and ``behaviours``:
+    a name (``default``, ``paper``) or a TOML path; the rest as LiveConfig's fields."""
+
+    profile: str = "default"
+    behaviours: str = "default"
+    every_samples: int = 4
+    smoother_lag_samples: int = 4
+    history_samples: int = 0
+    min_absence_s: float = 0.0
+    alpha: float = 0.6
+    sigma_m: float = 1.3
+
+    def __post_init__(self) -> None:
+        _str("recognition.profile", self.profile)
+        _str("recognition.behaviours", self.behaviours)
+        for name, lo, hi in (("every_samples", 1, 10_000), ("smoother_lag_samples", 0, 10_000),
+                             ("history_samples", 0, 1_000_000)):
+            _set_number(self, "recognition", name, lo, hi, integer=True)
+        _set_number(self, "recognition", "min_absence_s", 0.0, 86400.0)
+        _set_number(self, "recognition", "alpha", 0.0, 100.0, lo_open=True)
+        _set_number(self, "recognition", "sigma_m", 0.0, 100.0, lo_open=True)
+
+    def live_config(self) -> LiveConfig:
+        """Load the profile and library (ConfigError naming the field when one is refused)."""
+        loaded = {}
+        for name, loader in (("profile", load_profile), ("behaviours", load_library)):
+            try:
+                loaded[name] = loader(getattr(self, name))
+            except (ValueError, OSError) as exc:
+                raise ConfigError(f"recognition.{name}", getattr(self, name), str(exc)) from None
+        return LiveConfig(
+            loaded["profile"], loaded["behaviours"], alpha=self.alpha, sigma_m=self.sigma_m,
+            every_samples=self.every_samples, smoother_lag_samples=self.smoother_lag_samples,
+            history_samples=self.history_samples, min_absence_s=self.min_absence_s,
+        )
+
+
+@dataclass(frozen=True)
+class AlertsSection:
+    """``[alerts]``: ``repeat_interval_s`` (message clock) before the same behaviour of the same track
+    is alerted again (a higher level is at once); ``zenoh``: publish the structured Alert too."""
+
+    repeat_interval_s: float = 60.0
+    zenoh: bool = True
+
+    def __post_init__(self) -> None:
+        _set_number(self, "alerts", "repeat_interval_s", 0.0, 86400.0)
+        _bool("alerts.zenoh", self.zenoh)
+
+
+@dataclass(frozen=True)
+class TracksSection:
+    """``[tracks]``: ``timeout_s`` of message time without an estimate after which a track is closed
+    (recognition flushed, its record closed, then forgotten); ``max_tracks`` held at once (more are
+    refused and counted)."""
+
+    timeout_s: float = 10.0
+    max_tracks: int = 5000
+
+    def __post_init__(self) -> None:
+        _set_number(self, "tracks", "timeout_s", 0.0, 86400.0, lo_open=True)
+        _set_number(self, "tracks", "max_tracks", 1, 1_000_000, integer=True)
+
+
+@dataclass(frozen=True)
+class RecordSection:
+    """``[record]``: ``path`` of the SQLite record (required; a restart on the same file carries on);
+    ``decimate_s``: message-time spacing of the track history kept."""
+
+    path: str = ""
+    decimate_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not _str("record.path", self.path):
+            raise ConfigError("record.path", self.path, "required: the SQLite record file")
+        _set_number(self, "record", "decimate_s", 0.0, 3600.0)
+
+
+@dataclass(frozen=True)
+class ProcessSection:
+    """``[process]``: ``status_interval_s`` between status lines (wall s), ``log_level``."""
+
+    status_interval_s: float = 10.0
+    log_level: str = "info"
+
+    def __post_init__(self) -> None:
+        _set_number(self, "process", "status_interval_s", 0.0, 86400.0, lo_open=True)
+        if self.log_level not in LOG_LEVELS:
+            raise ConfigError("process.log_level", self.log_level, f"must be one of {', '.join(LOG_LEVELS)}")
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration (module doc); build with :func:`load_config` or :func:`parse_config`."""
+
+    record: RecordSection
+    mavlink: MavlinkSection
+    swarm: SwarmSection = field(default_factory=SwarmSection)
+    origin: OriginSection = field(default_factory=OriginSection)
+    zenoh: ZenohSection = field(default_factory=ZenohSection)
+    recognition: RecognitionSection = field(default_factory=RecognitionSection)
+    alerts: AlertsSection = field(default_factory=AlertsSection)
+    tracks: TracksSection = field(default_factory=TracksSection)
+    process: ProcessSection = field(default_factory=ProcessSection)
+
+
+_SECTIONS: dict[str, type] = {
+    "swarm": SwarmSection,
+    "origin": OriginSection,
+    "zenoh": ZenohSection,
+    "mavlink": MavlinkSection,
+    "recognition": RecognitionSection,
+    "alerts": AlertsSection,
+    "tracks": TracksSection,
+    "record": RecordSection,
+    "process": ProcessSection,
+}
+
+
+def _build(section: str, cls: type, table: Mapping[str, Any]) -> Any:
+    names = [f.name for f in dataclasses.fields(cls) if f.init]
+    for key in table:
+        if key not in names:
+            known = ", ".join(sorted(names))
+            raise ConfigError(f"{section}.{key}", table[key], f"unknown field (known: {known})")
+    try:
+        return cls(**table)
+    except ConfigError:
+        raise
+    except ValueError as exc:  # a payload.config section's own check
+        raise ConfigError(section, dict(table), str(exc)) from None
+
+
+def parse_config(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> Config:
+    """A :class:`Config` from a parsed TOML table and ``overrides`` ``{"section.field": value}``
+    (flags; they win). Raises :class:`ConfigError` naming the first bad field. The profile and the
+    behaviour library are loaded here too, so that a bad one is refused before the process starts."""
+    if not isinstance(data, Mapping):
+        raise ConfigError("config", data, "must be a table")
+    tables: dict[str, dict[str, Any]] = {}
+    for name, table in data.items():
+        if name not in _SECTIONS:
+            raise ConfigError(name, table, f"unknown section (known: {', '.join(_SECTIONS)})")
+        if not isinstance(table, Mapping):
+            raise ConfigError(name, table, "must be a table ([section])")
+        tables[name] = dict(table)
+    for dotted, value in (overrides or {}).items():
+        section, _, key = dotted.partition(".")
+        if section not in _SECTIONS or not key:
+            raise ConfigError(dotted, value, "not a section.field")
+        tables.setdefault(section, {})[key] = value
+    built = {name: _build(name, cls, tables.get(name, {})) for name, cls in _SECTIONS.items()}
+    config = Config(**built)
+    config.recognition.live_config()
+    return config
+
+
+def load_config(path: str | Path | None, overrides: Mapping[str, Any] | None = None) -> Config:
+    """Read the TOML file at ``path`` (None: flags only) and apply ``overrides`` (:func:`parse_config`).
+
+    Raises :class:`ConfigError`: file unreadable or not TOML (field ``config``), or a bad field.
+    """
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError("config", str(p), f"cannot be read ({exc})") from None
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError("config", str(p), f"not valid TOML ({exc})") from None
+    return parse_config(data, overrides)
