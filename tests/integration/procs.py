@@ -67,7 +67,9 @@ def loopback(port: int) -> str:
 class Proc:
     """A child process whose stdout lines are collected by a thread (stderr merged)."""
 
-    def __init__(self, name: str, args: list[str], env: dict[str, str] | None = None):
+    def __init__(
+        self, name: str, args: list[str], env: dict[str, str] | None = None, stdin_pipe: bool = False
+    ):
         self.name = name
         self.args = args
         full_env = dict(os.environ)
@@ -78,7 +80,7 @@ class Proc:
             args,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
+            stdin=subprocess.PIPE if stdin_pipe else subprocess.DEVNULL,  # a pipe: some helpers run until EOF
             text=True,
             bufsize=1,
             env=full_env,
@@ -169,8 +171,10 @@ class ProcGroup:
     def __init__(self) -> None:
         self.procs: list[Proc] = []
 
-    def start(self, name: str, args: list[str], env: dict[str, str] | None = None) -> Proc:
-        p = Proc(name, args, env)
+    def start(
+        self, name: str, args: list[str], env: dict[str, str] | None = None, stdin_pipe: bool = False
+    ) -> Proc:
+        p = Proc(name, args, env, stdin_pipe)
         self.procs.append(p)
         return p
 
@@ -178,8 +182,9 @@ class ProcGroup:
         for p in self.procs:
             if p.popen.poll() is None:
                 p.kill()
-            if p.popen.stdout is not None:
-                p.popen.stdout.close()
+            for stream in (p.popen.stdout, p.popen.stdin):
+                if stream is not None:
+                    stream.close()
 
 
 # --------------------------------------------------------------------------- payload configs

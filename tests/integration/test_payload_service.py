@@ -82,3 +82,41 @@ def test_start_up_failure_exits_1_for_a_restart(procs, tmp_path):
         p = procs.start("payload", payload_cmd(_config(tmp_path, loopback(port))))
         assert p.wait(30.0) == 1, p.tail()
     assert "start-up failed" in p.text()
+
+
+def test_client_mode_through_a_router(procs, tmp_path):
+    """No zenohd here: a zenoh-python session in router mode stands in for it (README: zenohd in
+    deployments). The payload, a client, is seen joining and leaving through the router."""
+    import sys
+
+    from payload import keys
+    from payload.adapters.zenoh_bus import Bus, ZenohSettings
+
+    router_ep = loopback(free_tcp_port())
+    router = procs.start(
+        "router",
+        [sys.executable, "-m", "tests.payload.zenoh_peer_helper", "router", "--listen", router_ep],
+        stdin_pipe=True,
+    )
+    router.wait_line(r"^READY ", 30.0)
+    swarm = f"rtr{os.getpid() % 100000}"
+    cfg = payload_config(
+        tmp_path / "p.toml",
+        4,
+        swarm,
+        f"udpin:127.0.0.1:{free_udp_base(1)}",
+        [],
+        [router_ep],
+        tmp_path / "state",
+    )
+    text = cfg.read_text().replace('mode = "peer"', 'mode = "client"')
+    cfg.write_text(text)
+    with Bus(ZenohSettings(mode="client", connect=(router_ep,))) as bus:
+        alive = bus.watch_alive(keys.alive_expr(swarm, "payload"))
+        p = procs.start("payload", payload_cmd(cfg))
+        p.wait_line(r"READY uav=4 .*zenoh=client", 30.0)
+        ev = alive.get(20.0)
+        assert ev is not None and ev.alive and ev.key == keys.alive_key(swarm, "payload", "uav4")
+        assert p.stop() == 0, p.tail()
+        ev = alive.get(20.0)
+        assert ev is not None and not ev.alive
