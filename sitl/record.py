@@ -28,6 +28,8 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
+
 from sitl.sensor_process import Scan
 from sitl.traffic.truth import Traffic, write_truth_csv
 
@@ -71,6 +73,14 @@ DETECTION_COLUMNS = (
     "truth_y",
     "truth_z",
 )
+
+
+def _csv_text(s: str) -> str:
+    """A CSV field (quoted when it holds a comma, a quote or a line break)."""
+    s = str(s)
+    if any(c in s for c in ',"\n\r'):
+        return '"' + s.replace('"', '""') + '"'
+    return s
 
 
 def _f(x: float) -> str:
@@ -127,22 +137,26 @@ class RunRecorder:
                 int(p.gimbal_flags),
             ]
         )
-        head = [b.uav_id, b.sensor_id, b.seq, _f(b.t_s), _f(scan.t_pub_s + off), _f(scan.traffic_t_s)]
-        for i in range(len(b)):
-            self._dw.writerow(
-                [
-                    *head,
-                    _f(b.range_m[i]),
-                    _f(b.azimuth_rad[i]),
-                    _f(b.elevation_rad[i]),
-                    _f(b.sigma_range_m[i]),
-                    _f(b.sigma_azimuth_rad[i]),
-                    _f(b.sigma_elevation_rad[i]),
-                    str(d.vehicle_ids[i]),
-                    int(bool(d.is_clutter[i])),
-                    *map(_f, d.truth_enu[i]),
-                ]
+        n = len(b)
+        if n:
+            t_pub = _f(scan.t_pub_s + off)
+            head = f"{b.uav_id},{b.sensor_id},{b.seq},{_f(b.t_s)},{t_pub},{_f(scan.traffic_t_s)},"
+            cols = (
+                b.range_m,
+                b.azimuth_rad,
+                b.elevation_rad,
+                b.sigma_range_m,
+                b.sigma_azimuth_rad,
+                b.sigma_elevation_rad,
             )
+            floats = np.column_stack(cols).tolist()
+            truth, clutter, ids = d.truth_enu.tolist(), d.is_clutter.tolist(), d.vehicle_ids.tolist()
+            lines = []
+            for i in range(n):
+                f = floats[i]
+                tx = ",," if clutter[i] else ",".join(map(repr, truth[i]))
+                lines.append(f"{head}{','.join(map(repr, f))},{_csv_text(ids[i])},{int(clutter[i])},{tx}\n")
+            self._dets.write("".join(lines))
         self.rows["poses"] += 1
         self.rows["detections"] += len(b)
         self._poses.flush()

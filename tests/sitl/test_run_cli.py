@@ -332,3 +332,55 @@ def test_two_px4_multirotors_follow_the_weaver_until_the_duration(tmp_path, caps
             assert abs(float(r["azimuth_rad"])) < 1e-6 and abs(float(r["elevation_rad"])) < 1e-6
     sigmas = {(r["uav_id"], r["sigma_azimuth_rad"]) for r in rows}
     assert sigmas == {("1", "0.005"), ("2", "0.007")}  # each UAV reports its paper sigmas
+
+
+def test_record_rows_hold_the_batches_exactly_clutter_without_truth(tmp_path):
+    from sitl.clock import SimClock
+    from sitl.flight import OrbitFlight
+    from sitl.gimbal import FixedPointing, Gimbal
+    from sitl.record import DETECTION_COLUMNS, RunRecorder
+    from sitl.sensor_model import PAPER_NOISE, SensorModel
+    from sitl.sensor_process import EmulatedPose, SensorConfig, UavSensor
+    from sitl.traffic.sumo_fcd import read_sumo_fcd
+
+    traffic, _ = read_sumo_fcd(REPO / "tests" / "data" / "sumo_fcd_small.xml")
+    clock = SimClock(manual=True)
+    model = SensorModel(noise=PAPER_NOISE[0], clutter_density_per_km2=2.0, max_range_m=1500.0)
+    pose = EmulatedPose(
+        OrbitFlight((200.0, -20.0), 300.0, 25.0, 400.0), Gimbal(FixedPointing(0, 0, True)), clock
+    )
+    sensor = UavSensor(SensorConfig(uav_id=4, model=model, seed=2), traffic, pose)
+    rec = RunRecorder(tmp_path)
+    clock.set(10.0)
+    scans = sensor.due(10.0)
+    for sc in scans:
+        rec.record_scan(sc)
+    rec.close()
+    with (tmp_path / "detections.csv").open() as fh:
+        reader = csv.DictReader(fh)
+        assert tuple(reader.fieldnames) == DETECTION_COLUMNS
+        rows = list(reader)
+    assert len(rows) == sum(len(s.batch) for s in scans)
+    i = 0
+    n_clutter = 0
+    for sc in scans:
+        for k in range(len(sc.batch)):
+            r = rows[i]
+            i += 1
+            assert int(r["seq"]) == sc.batch.seq and float(r["t_s"]) == sc.batch.t_s
+            assert (
+                float(r["range_m"]) == sc.batch.range_m[k]
+                and float(r["azimuth_rad"]) == sc.batch.azimuth_rad[k]
+            )
+            assert float(r["elevation_rad"]) == sc.batch.elevation_rad[k]
+            if r["is_clutter"] == "1":
+                n_clutter += 1
+                assert r["vehicle_id"] == "" and r["truth_x"] == r["truth_y"] == r["truth_z"] == ""
+            else:
+                assert r["vehicle_id"] == sc.detections.vehicle_ids[k]
+                assert float(r["truth_x"]) == sc.detections.truth_enu[k, 0]
+    assert n_clutter > 10
+    with (tmp_path / "uav_poses.csv").open() as fh:
+        poses = list(csv.DictReader(fh))
+    assert [int(p["seq"]) for p in poses] == [s.batch.seq for s in scans]
+    assert float(poses[3]["x"]) == scans[3].pose.pos_enu[0] and int(poses[3]["gimbal_flags"]) == 44
