@@ -384,3 +384,21 @@ def test_record_rows_hold_the_batches_exactly_clutter_without_truth(tmp_path):
         poses = list(csv.DictReader(fh))
     assert [int(p["seq"]) for p in poses] == [s.batch.seq for s in scans]
     assert float(poses[3]["x"]) == scans[3].pose.pos_enu[0] and int(poses[3]["gimbal_flags"]) == 44
+
+
+def test_stream_rate_turns_ardupilot_streams_on_at_start():
+    from sitl.run import Run, RunConfig
+
+    zen = ZenohSettings(mode="peer", listen=(f"tcp/127.0.0.1:{free_port()}",), multicast_scouting=False)
+    run = Run(RunConfig(uavs=1, base_port=0, udp=False, stream_rate_hz=4.0, speedup=10.0, zenoh=zen)).start()
+    try:
+        tcp = run.uavs[0].listen[0]
+        assert tcp.startswith("tcp:127.0.0.1:")
+        conn = mavutil.mavlink_connection(tcp, source_system=255, source_component=190)
+        try:
+            m = wait_msg(conn, "GLOBAL_POSITION_INT")  # never asked for: SR0_POSITION = 4 Hz
+            assert m.get_srcSystem() == 1
+        finally:
+            conn.close()
+    finally:
+        run.stop()
