@@ -1,0 +1,137 @@
+"""systemd/groundwatch-groundlink.service: `systemd-analyze verify` passes with no complaint, the unit is
+Type=notify with a watchdog, restarts on failure, runs unprivileged and hardened, with no devices and
+its record in a persistent private state directory (as tests/payload/test_systemd_units.py).
+
+`systemd-analyze` comes with Debian's ``systemd`` package. verify needs ExecStart's binary to exist,
+so the test verifies a temporary copy whose ExecStart points at an existing executable (the rest of
+the unit unchanged).
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+UNIT = Path(__file__).resolve().parents[2] / "systemd" / "groundwatch-groundlink.service"
+EXEC_START = ("/opt/groundwatch/.venv/bin/groundwatch-groundlink run "
+              "--config /etc/groundwatch/groundlink.toml")
+ANALYZE = shutil.which("systemd-analyze")
+
+
+def directives(text: str) -> dict[str, list[str]]:
+    """``Section.Key`` -> values in order (systemd allows repeated keys)."""
+    out: dict[str, list[str]] = {}
+    section = ""
+    for raw in text.splitlines():
+        line = raw.strip()
+        if not line or line.startswith(("#", ";")):
+            continue
+        if line.startswith("["):
+            section = line.strip("[]")
+            continue
+        key, _, value = line.partition("=")
+        out.setdefault(f"{section}.{key.strip()}", []).append(value.strip())
+    return out
+
+
+def one(d: dict[str, list[str]], key: str) -> str:
+    values = d.get(key)
+    assert values, f"{key} missing"
+    return values[-1]
+
+
+@pytest.fixture(scope="module")
+def unit() -> dict[str, list[str]]:
+    return directives(UNIT.read_text())
+
+
+def _verifiable_copy(tmp_path: Path, text: str | None = None) -> Path:
+    text = UNIT.read_text() if text is None else text
+    assert f"ExecStart={EXEC_START}" in text
+    copy = tmp_path / UNIT.name
+    copy.write_text(text.replace(f"ExecStart={EXEC_START}", "ExecStart=/bin/true --config /dev/null"))
+    return copy
+
+
+def _verify(path: Path) -> subprocess.CompletedProcess:
+    assert ANALYZE is not None, "systemd-analyze not found: install Debian's 'systemd' package"
+    return subprocess.run(
+        [ANALYZE, "verify", "--man=no", str(path)], capture_output=True, text=True, timeout=60
+    )
+
+
+def _complaints(result: subprocess.CompletedProcess, path: Path) -> list[str]:
+    lines = (result.stdout + result.stderr).splitlines()
+    return [ln for ln in lines if path.name in ln or str(path) in ln]
+
+
+def test_systemd_analyze_verify_passes_without_complaint(tmp_path):
+    copy = _verifiable_copy(tmp_path)
+    result = _verify(copy)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert _complaints(result, copy) == []
+
+
+def test_verify_would_catch_a_mistake(tmp_path):
+    """The check above is not vacuous: a misspelt key and a bad value are reported."""
+    bad = UNIT.read_text().replace("Restart=on-failure", "Restrt=on-failure")
+    bad = bad.replace("PrivateDevices=yes", "PrivateDevices=rwz")
+    copy = _verifiable_copy(tmp_path, bad)
+    complaints = " ".join(_complaints(_verify(copy), copy))
+    assert "Restrt" in complaints and "rwz" in complaints
+
+
+def test_exec_start_runs_the_cli_run_subcommand(unit):
+    """The ExecStart command line is what the CLI takes: `run --config FILE` reaches groundlink.app."""
+    from groundlink.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--help"])
+    assert exc.value.code == 0
+    assert one(unit, "Service.ExecStart").split()[1:3] == ["run", "--config"]
+
+
+def test_service_is_notify_with_watchdog_and_restart(unit):
+    assert one(unit, "Service.Type") == "notify"
+    assert int(one(unit, "Service.WatchdogSec")) > 0
+    assert one(unit, "Service.Restart") == "on-failure"
+    assert one(unit, "Service.ExecStart") == EXEC_START
+
+
+def test_service_runs_unprivileged_and_hardened(unit):
+    assert one(unit, "Service.DynamicUser") == "yes" or one(unit, "Service.User") not in ("", "root")
+    expected = {
+        "NoNewPrivileges": "yes",
+        "ProtectSystem": "strict",
+        "ProtectHome": "yes",
+        "PrivateTmp": "yes",
+        "CapabilityBoundingSet": "",
+        "StateDirectory": "groundwatch-groundlink",
+        "PrivateDevices": "yes",
+        "DevicePolicy": "closed",
+    }
+    for key, value in expected.items():
+        assert one(unit, f"Service.{key}") == value, key
+    families = set(one(unit, "Service.RestrictAddressFamilies").split())
+    assert {"AF_INET", "AF_INET6", "AF_UNIX"} <= families
+    assert families <= {"AF_INET", "AF_INET6", "AF_UNIX", "AF_NETLINK"}
+    assert "@system-service" in unit["Service.SystemCallFilter"]
+    assert "Service.DeviceAllow" not in unit  # network links only: no device at all
+
+
+def test_security_exposure_is_low(tmp_path):
+    """systemd's own scoring of the sandbox (0 = fully locked, 10 = unprotected)."""
+    copy = _verifiable_copy(tmp_path)
+    result = subprocess.run(
+        [ANALYZE, "security", "--offline=yes", "--no-pager", str(copy)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    m = re.search(r"Overall exposure level for \S+: ([0-9.]+)", result.stdout + result.stderr)
+    assert m is not None, result.stdout + result.stderr
+    assert float(m.group(1)) <= 2.5
