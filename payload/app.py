@@ -53,7 +53,7 @@ from payload.config import Config
 from payload.conversion import detections_to_ground
 from payload.logs import LOGGER_NAME
 from payload.pose_buffer import PoseBuffer
-from payload.tracking.ids import TrackIdAllocator
+from payload.tracking.ids import UAV_SHIFT, TrackIdAllocator
 from payload.tracking.track_fusion import FusedTracks, TrackFusion
 from payload.tracking.tracker import Tracker, Tracks
 
@@ -65,6 +65,7 @@ MAV_SEVERITY_NOTICE = 5
 MAV_SEVERITY_INFO = 6
 LOOP_WAIT_S = 0.02  # longest sleep of the loop: the MAVLink link is polled at least this often
 PEER_HISTORY = 8  # local batches kept per UAV (fusion picks the newest not after its time)
+PEER_AHEAD_S = 10.0  # a peer batch this much (plus the peer time-out) after our newest time is refused
 STATUSTEXT_PREFIX = "GW: "
 
 
@@ -347,11 +348,31 @@ class PayloadApp:
         assert isinstance(msg, wire.TrackBatch)
         if msg.uav_id == self.uav_id:
             return  # our own publication, kept from the tracker directly
-        hist = self._batches.setdefault(msg.uav_id, deque(maxlen=PEER_HISTORY))
-        if hist and msg.t_s <= hist[-1].t_s:
-            self._refuse_tracks("time_backwards", f"uav {msg.uav_id} batch at {msg.t_s} after {hist[-1].t_s}")
+        owner = msg.track_id >> np.uint64(UAV_SHIFT)
+        if msg.kind == "local" and (owner != msg.uav_id).any():
+            # local ids carry their UAV (payload.tracking.ids): another UAV's ids would collide in fusion
+            bad = int(msg.track_id[np.argmax(owner != msg.uav_id)])
+            self._refuse_tracks("foreign_track_id", f"uav {msg.uav_id} publishes track id {bad:#x}")
             return
-        hist.append(msg)
+        ref = max((t for t in (self._last_fusion_s, self._last_scan_s,
+                               self._pending[-1].batch.t_s if self._pending else None) if t is not None),
+                  default=None)
+        if ref is not None and msg.t_s > ref + PEER_AHEAD_S + self.config.fusion.fusion.peer_timeout_s:
+            self._refuse_tracks("time_ahead", f"uav {msg.uav_id} batch at t_s={msg.t_s}, ours at {ref}")
+            return
+        hist = self._batches.setdefault(msg.uav_id, deque())
+        times = [b.t_s for b in hist]
+        i = bisect.bisect_left(times, msg.t_s)
+        if i < len(times) and times[i] == msg.t_s:
+            self._refuse_tracks("duplicate_time", f"uav {msg.uav_id} batch at t_s={msg.t_s} twice")
+            return
+        if i == 0 and len(hist) >= PEER_HISTORY:
+            self._refuse_tracks("time_backwards", f"uav {msg.uav_id} batch at t_s={msg.t_s}, older than kept")
+            return
+        # kept in time order: a late batch slots in; fusion takes the newest not after its own time
+        hist.insert(i, msg)
+        if len(hist) > PEER_HISTORY:
+            hist.popleft()
         self.counters.peer_batches += 1
 
     def _refuse_detections(self, reason: str, detail: str) -> None:
@@ -424,7 +445,7 @@ class PayloadApp:
         # and no pose must not move the fusion clock)
         t_fuse = batch.t_s - self.config.fusion.delay_s
         timeout = self.config.fusion.fusion.peer_timeout_s
-        peers = [h[-1].t_s for u, h in self._batches.items() if u != self.uav_id and h]
+        peers = [b.t_s for u, h in self._batches.items() if u != self.uav_id for b in h]
         if any(abs(t - t_fuse) <= timeout for t in peers):
             self._fuse(t_fuse)
 

@@ -276,3 +276,30 @@ def test_cli_check_overrides_and_refusal(capsys):
     assert "--origin: '50,-1': must be LAT,LON,ALT" in capsys.readouterr().err
     assert main(["--check", "--mavlink", "udpin:127.0.0.1:14550"]) == 2  # no uav id
     assert "uav.id: None: required" in capsys.readouterr().err
+
+
+def _peer_batch(t_s: float, uav_id: int = 2, track_uav: int | None = None) -> wire.TrackBatch:
+    tid = np.array([((track_uav or uav_id) << 48) | 5], dtype=np.uint64)
+    state = np.array([[TARGET[0], 0.0, 0.0, TARGET[1], 0.0, 0.0]])
+    return wire.TrackBatch(
+        uav_id=uav_id,
+        kind="local",
+        t_s=t_s,
+        track_id=tid,
+        state=state,
+        covariance=np.diag([9.0, 1.0, 1.0, 9.0, 1.0, 1.0])[None],
+    )
+
+
+def test_peer_batches_are_ordered_and_spoofed_ones_refused(app):
+    key = keys.tracks_key(SWARM, 2, "local")
+    poses(app, 0.0, 3.0)
+    deliver(app, keys.detections_key(SWARM, 1), wire.encode(scan(1.0)))
+    for t in (1.0, 2.0, 1.5):  # a late batch slots in
+        deliver(app, key, wire.encode(_peer_batch(t)))
+    assert [b.t_s for b in app._batches[2]] == [1.0, 1.5, 2.0]
+    deliver(app, key, wire.encode(_peer_batch(1.5)))
+    deliver(app, key, wire.encode(_peer_batch(1.0e6)))  # a wild time would sit in the history for ever
+    deliver(app, key, wire.encode(_peer_batch(2.5, track_uav=1)))  # uav 2 claiming uav 1's ids
+    assert dict(app.counters.refused_tracks) == {"duplicate_time": 1, "time_ahead": 1, "foreign_track_id": 1}
+    assert app.counters.peer_batches == 3
