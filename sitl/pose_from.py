@@ -21,11 +21,13 @@ longer than ``max_gap_s``; the sensor -> ENU rotation is payload's composition o
 gimbal quaternions with the gimbal's flags (payload.maths.frames.sensor_rotation_to_enu), as the
 payload itself will compose them. A vehicle without a gimbal report (no mount configured) gets a
 virtual gimbal (sitl.gimbal, ``fallback_pointing``: the paper's earth-stabilised sensor by default)
-once ``gimbal_grace_s`` wall seconds have passed without one.
+once ``grace_s`` wall seconds have passed since the first position without one.
 
 :meth:`now_s` is the time up to which every stream in use has a sample: the sensor scans only times
 it can interpolate, so the vehicle's clock (SITL's own speed, whatever it is) drives the scans.
-``origin`` None takes the vehicle's home from its first GLOBAL_POSITION_INT (``alt - relative_alt``).
+``origin`` None takes the vehicle's HOME_POSITION (requested with MAV_CMD_REQUEST_MESSAGE) or, if none
+comes within ``grace_s``, the point under the first position at home height (``alt - relative_alt``);
+positions are kept geodetic and converted at :meth:`pose_at`, so the origin may come after them.
 A boot clock running backwards by more than 1 s is a reboot: the buffers are cleared (counted).
 """
 
@@ -125,7 +127,7 @@ class MavlinkPoseSource:
         source_component: int = 190,
         stream_hz: float = 10.0,
         fallback_pointing: Pointing = EARTH_STABILISED,
-        gimbal_grace_s: float = 2.0,
+        grace_s: float = 2.0,
         max_gap_s: float = 1.0,
         keep_s: float = 60.0,
         need_unix_time: bool = False,
@@ -141,7 +143,7 @@ class MavlinkPoseSource:
                 raise ValueError(f"{name}={v!r}: must be an integer {lo}..{hi}")
         for name, v in (
             ("stream_hz", stream_hz),
-            ("gimbal_grace_s", gimbal_grace_s),
+            ("grace_s", grace_s),
             ("max_gap_s", max_gap_s),
             ("keep_s", keep_s),
         ):
@@ -151,7 +153,7 @@ class MavlinkPoseSource:
         self.origin = origin
         self.source_system, self.source_component = source_system, source_component
         self.stream_hz = float(stream_hz)
-        self.gimbal_grace_s = float(gimbal_grace_s)
+        self.grace_s = float(grace_s)
         self.max_gap_s = float(max_gap_s)
         self.need_unix_time = bool(need_unix_time)
         self._wall = wall
@@ -165,6 +167,7 @@ class MavlinkPoseSource:
         self._thread: threading.Thread | None = None
         self._conn = None
         self._first_pos_wall: float | None = None
+        self._first_fix: tuple[float, float, float] | None = None
         self.target_system: int | None = None
         self.target_component: int | None = None
         self.vehicle_type: int | None = None
@@ -233,6 +236,8 @@ class MavlinkPoseSource:
                 out.append("HEARTBEAT")
             if not self._pos.t:
                 out.append("GLOBAL_POSITION_INT")
+            elif self.origin is None and not self._grace_over():
+                out.append("HOME_POSITION (or its grace time)")
             if not self._att.t:
                 out.append("ATTITUDE")
             if not self._gim.t and not self._grace_over():
@@ -243,14 +248,20 @@ class MavlinkPoseSource:
 
     # --- the sensor's side -------------------------------------------------------------------------
     def _grace_over(self) -> bool:
-        return (
-            self._first_pos_wall is not None
-            and self._wall() - self._first_pos_wall >= self.gimbal_grace_s
-        )
+        return self._first_pos_wall is not None and self._wall() - self._first_pos_wall >= self.grace_s
 
     def _ready_until(self) -> float:
         if self.target_system is None or (self.need_unix_time and self.unix_offset_s is None):
             return -math.inf
+        if self.origin is None:
+            if self._first_fix is None or not self._grace_over():
+                return -math.inf
+            self.origin = GeodeticOrigin(
+                *self._first_fix
+            )  # no HOME_POSITION: under the first fix, home height
+            _LOG.info(
+                "pose_from %s: origin under the first position (no HOME_POSITION) %s", self.url, self.origin
+            )
         t = min(self._pos.last_t, self._att.last_t)
         if self._gim.t:
             return min(t, self._gim.last_t)
@@ -275,6 +286,7 @@ class MavlinkPoseSource:
     def pose_at(self, t_s: float) -> SensorPose | None:
         """The pose at boot time ``t_s`` interpolated from the samples either side (None in a gap)."""
         with self._lock:
+            origin = self.origin
             p = self._pos.bracket(t_s, self.max_gap_s)
             a = self._att.bracket(t_s, self.max_gap_s)
             g = self._gim.bracket(t_s, self.max_gap_s) if self._gim.t else None
@@ -282,8 +294,11 @@ class MavlinkPoseSource:
         if p is None or a is None or (g is None and not use_virtual):
             self.stats["gaps"] += 1
             return None
-        (p0, v0), (p1, v1), w = p[0], p[1], p[2]
-        pos = (1 - w) * p0 + w * p1
+        if origin is None:
+            return None
+        (g0, v0), (g1, v1), w = p[0], p[1], p[2]
+        p0 = origin.geodetic_to_enu(*g0)
+        pos = p0 if w == 0.0 else (1 - w) * p0 + w * origin.geodetic_to_enu(*g1)
         vel = (1 - w) * v0 + w * v1
         q_v = nlerp(a[0], a[1], a[2])
         if use_virtual:
@@ -360,6 +375,10 @@ class MavlinkPoseSource:
         conn.mav.command_long_send(
             ts, tc, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, M.MAVLINK_MSG_ID_SYSTEM_TIME, 1e6, 0, 0, 0, 0, 0
         )
+        if self.origin is None:
+            conn.mav.command_long_send(
+                ts, tc, M.MAV_CMD_REQUEST_MESSAGE, 0, M.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0
+            )
         if attempt >= 1:
             rate = max(1, int(round(self.stream_hz)))
             for sid in _GROUPS:
@@ -384,6 +403,8 @@ class MavlinkPoseSource:
             return
         if kind == "GLOBAL_POSITION_INT":
             self._on_position(msg)
+        elif kind == "HOME_POSITION":
+            self._on_home(msg)
         elif kind == "ATTITUDE":
             self._add(
                 self._att,
@@ -406,14 +427,17 @@ class MavlinkPoseSource:
 
     def _on_position(self, msg) -> None:
         lat, lon, alt = msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1e3
-        if self.origin is None:
-            self.origin = GeodeticOrigin(lat, lon, alt - msg.relative_alt / 1e3)
-            _LOG.info("pose_from %s: origin from the vehicle's home %s", self.url, self.origin)
-        pos = self.origin.geodetic_to_enu(lat, lon, alt)
-        vel = np.array([msg.vy, msg.vx, -msg.vz], dtype=float) / 100.0
         if self._first_pos_wall is None:
             self._first_pos_wall = self._wall()
-        self._add(self._pos, msg.time_boot_ms / 1e3, (pos, vel), "positions")
+            self._first_fix = (lat, lon, alt - msg.relative_alt / 1e3)
+        vel = np.array([msg.vy, msg.vx, -msg.vz], dtype=float) / 100.0
+        self._add(self._pos, msg.time_boot_ms / 1e3, (np.array([lat, lon, alt]), vel), "positions")
+
+    def _on_home(self, msg) -> None:
+        with self._lock:
+            if self.origin is None:
+                self.origin = GeodeticOrigin(msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3)
+                _LOG.info("pose_from %s: origin at the vehicle's home %s", self.url, self.origin)
 
     def _add(self, stream: _Stream, t_s: float, value, counter: str) -> None:
         with self._lock:

@@ -126,7 +126,7 @@ def _gpi(t_ms, lat, lon, alt_m, rel_m, vn=0, ve=0):
 def test_virtual_gimbal_interpolation_origin_gaps_and_reboot():
     wall = _Wall()
     o = GeodeticOrigin(51.35, -2.0, 120.0)
-    src = MavlinkPoseSource("udpin:127.0.0.1:1", o, gimbal_grace_s=2.0, max_gap_s=1.0, wall=wall)
+    src = MavlinkPoseSource("udpin:127.0.0.1:1", o, grace_s=2.0, max_gap_s=1.0, wall=wall)
     hb = mavlink.MAVLink_heartbeat_message(
         mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4, 3
     )
@@ -169,14 +169,38 @@ def test_virtual_gimbal_interpolation_origin_gaps_and_reboot():
     assert src.stats["reboots"] == 1 and src.pose_at(1.5) is None
 
 
-def test_origin_defaults_to_the_vehicles_home():
-    src = MavlinkPoseSource("udpin:127.0.0.1:1")
+def _fed_source(*msgs):
+    wall = _Wall()
+    src = MavlinkPoseSource("udpin:127.0.0.1:1", grace_s=1.0, wall=wall)
     hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 4, 3)
-    for m in _frames(hb, _gpi(1000, -35.3632, 149.1652, 634.5, 50.0)):
+    att = [mavlink.MAVLink_attitude_message(ms, 0.0, 0.0, 0.0, 0, 0, 0) for ms in (1000, 2000)]
+    for m in _frames(hb, *att, *msgs):
         src._on_message(m)
-    assert (src.origin.lat_deg, src.origin.lon_deg) == (-35.3632, 149.1652)
-    assert src.origin.alt_m == pytest.approx(584.5)  # home = alt - relative_alt
-    assert np.allclose(src._pos.v[0][0], [0.0, 0.0, 50.0], atol=1e-6)
+    return src, wall
+
+
+def test_origin_defaults_to_the_vehicles_home_position():
+    home = mavlink.MAVLink_home_position_message(
+        -353632000, 1491652000, 584500, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0, 0
+    )
+    gpi = [_gpi(ms, -35.3622, 149.1652, 634.5, 50.0) for ms in (1000, 2000)]
+    src, wall = _fed_source(gpi[0], home, gpi[1])  # positions before the home arrived are kept too
+    assert (src.origin.lat_deg, src.origin.lon_deg, src.origin.alt_m) == (-35.3632, 149.1652, 584.5)
+    wall.t += 1.5  # past the gimbal's grace time: a virtual gimbal
+    assert src.now_s() == 2.0
+    p = src.pose_at(1.0)
+    assert p.pos_enu[0] == pytest.approx(0.0, abs=0.01) and p.pos_enu[1] == pytest.approx(111.2, abs=0.5)
+    assert p.pos_enu[2] == pytest.approx(50.0, abs=0.01)
+
+
+def test_origin_without_home_position_is_under_the_first_fix_at_home_height():
+    src, wall = _fed_source(*[_gpi(ms, -35.3622, 149.1652, 634.5, 50.0) for ms in (1000, 2000)])
+    assert src.origin is None and src.now_s() == -math.inf and "HOME_POSITION" in src.missing()
+    wall.t += 1.5
+    assert src.now_s() == 2.0
+    assert (src.origin.lat_deg, src.origin.lon_deg) == (-35.3622, 149.1652)
+    assert src.origin.alt_m == pytest.approx(584.5)  # alt - relative_alt
+    assert np.allclose(src.pose_at(1.5).pos_enu, [0.0, 0.0, 50.0], atol=1e-6)
 
 
 def test_bad_arguments_are_refused_naming_the_field():
