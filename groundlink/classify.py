@@ -73,10 +73,11 @@ REQUIRED = ("track_id", "t", "x", "y")
 COVARIANCE_SETS = (("sxx", "sxy", "syy"), ("sigma_x", "sigma_y"), ("sigma",))
 MAX_REPORTED = 50  # refused rows printed one by one; beyond, a count by reason
 THROUGHPUT_NOTE = (
-    "Throughput (bench: 200 ten-minute tracks, 33.3 track-hours, 2 Hz, this 2-core machine): "
-    "profile paper ~9 track-hours/s; profile default ~0.6 track-hours/s with --jobs 1, ~1.1 with --jobs 2 "
-    "(most of it in the default behaviour library's weighted approximate matching). "
-    "Reading and the Kalman filter + RTS: ~60 track-hours/s."
+    "Throughput, measured on a shared 2-core machine (load ~4) with 200 ten-minute tracks at 2 Hz "
+    "(33.4 track-hours, 240,200 rows): --profile paper --behaviours paper 4.0 track-hours/s (8.3 s); "
+    "the default profile and library 1.5 track-hours/s (22 s), most of it in the behaviour rules' "
+    "approximate matching; of that, reading 0.6 s and the Kalman filter + RTS 2.5-3 s (~12 track-hours/s). "
+    "--jobs N spreads the recognition over N processes (no gain on a loaded machine)."
 )
 
 
