@@ -171,7 +171,7 @@ def pointing_for(
 
 
 def load_traffic(
-    path: str | Path, origin: GeodeticOrigin, offset_xy_m: tuple[float, float] = (0.0, 0.0)
+    path: str | Path, origin: GeodeticOrigin | None, offset_xy_m: tuple[float, float] = (0.0, 0.0)
 ) -> Traffic:
     """Traffic from a ``.csv`` (``vehicle_id,t,x,y`` or lat/lon about ``origin``) or a SUMO FCD ``.xml``,
     shifted by ``offset_xy_m``; refused rows are logged (count and first reason)."""
@@ -183,7 +183,9 @@ def load_traffic(
         traffic, rep = read_sumo_fcd(p, offset_xy=offset_xy_m)
         refused = rep.refused
     elif suffix == ".csv":
-        traffic, rep = read_traffic_csv(p, origin=(origin.lat_deg, origin.lon_deg, origin.alt_m))
+        traffic, rep = read_traffic_csv(
+            p, origin=None if origin is None else (origin.lat_deg, origin.lon_deg, origin.alt_m)
+        )
         refused = rep.refused
         if offset_xy_m != (0.0, 0.0):
             traffic = _shifted(traffic, offset_xy_m)

@@ -402,3 +402,50 @@ def test_stream_rate_turns_ardupilot_streams_on_at_start():
             conn.close()
     finally:
         run.stop()
+
+
+def test_run_plays_a_lat_lon_csv_about_the_origin(tmp_path, capsys):
+    import pymap3d
+
+    origin = (51.35, -2.0, 120.0)
+    path = tmp_path / "traffic.csv"
+    lines = ["vehicle_id,t,lat,lon"]
+    for vid, x0 in (("a", 900.0), ("b", 1100.0)):
+        for k in range(21):
+            lat, lon, _ = pymap3d.enu2geodetic(x0 + 10.0 * k * 0.5, 700.0, 0.0, *origin)
+            lines.append(f"{vid},{k * 0.5},{float(lat)!r},{float(lon)!r}")
+    path.write_text("\n".join(lines) + "\n")
+    rec = tmp_path / "rec"
+    rc = main(
+        [
+            "run",
+            "--traffic",
+            str(path),
+            "--uavs",
+            "1",
+            "--speedup",
+            "50",
+            "--duration",
+            "5",
+            "--noise",
+            "off",
+            "--base-port",
+            "0",
+            "--no-udp",
+            "--zenoh-listen",
+            f"tcp/127.0.0.1:{free_port()}",
+            "--record",
+            str(rec),
+            "--origin",
+            "51.35,-2.0,120",
+        ]
+    )
+    assert rc == 0, capsys.readouterr().err
+    with (rec / "detections.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 20  # two vehicles, scans 0 .. 4.5 s
+    for r in rows:
+        x0 = 900.0 if r["vehicle_id"] == "a" else 1100.0
+        t = float(r["traffic_t_s"])
+        assert float(r["truth_x"]) == pytest.approx(x0 + 10.0 * t, abs=1e-3)  # ellipsoid, not plane
+        assert float(r["truth_y"]) == pytest.approx(700.0, abs=1e-3)
