@@ -183,7 +183,14 @@ def test_link_cut_and_restored_and_malformed_input(procs, tmp_path):
     relay = UdpRelay(vehicle_udp, payload_udp)
     ep = loopback(free_tcp_port())
     cfg = payload_config(
-        tmp_path / "p1.toml", 1, swarm, f"udpin:127.0.0.1:{payload_udp}", [ep], [], tmp_path / "state"
+        tmp_path / "p1.toml",
+        1,
+        swarm,
+        f"udpin:127.0.0.1:{payload_udp}",
+        [ep],
+        [],
+        tmp_path / "state",
+        mavlink_extra="link_timeout_s = 1.5\n",
     )
     payload = procs.start("payload1", payload_cmd(cfg))
     payload.wait_line(r"READY uav=1", 30.0)

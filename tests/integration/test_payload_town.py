@@ -30,10 +30,10 @@ from tests.integration.procs import (
 from tests.integration.scoring import score_batches
 
 SPEEDUP = 10.0
-DURATION_S = 130.0
+DURATION_S = 115.0
 VEHICLES = 30
-KILL_AT_S = 75.0  # traffic time at which payload 3 is killed
-SETTLE_S = 30.0
+KILL_AT_S = 65.0  # traffic time at which payload 3 is killed
+SETTLE_S = 25.0
 pytestmark = pytest.mark.timeout(240)
 
 
