@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 import pymap3d
 
-DEVIZES_LAT_DEG = 51.3506
-DEVIZES_LON_DEG = -1.9945
-DEVIZES_ALT_M = 100.0
+DEVIZES_LAT_DEG = 51.35
+DEVIZES_LON_DEG = -2.0
+DEVIZES_ALT_M = 120.0  # the swarm's default origin (payload and scenarios share it)
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sitl.flight import OrbitFlight
+from sitl.geodetic import DEVIZES_ALT_M, DEVIZES_LAT_DEG, DEVIZES_LON_DEG
 from sitl.sensor_model import PAPER_NOISE, SensorNoise
 from sitl.traffic.route import (
     LaneChange,
@@ -43,7 +44,7 @@ ORBIT_RADIUS_M = 500.0  # 1 km diameter
 ORBIT_SPEED_MPS = 25.0  # 90 km/h
 UAV_ALTITUDES_M = (500.0, 800.0, 650.0)  # h1, h2 of Section 6.1; a third for n = 3
 # A geodetic origin for the ENU frame (Devizes, Wiltshire, the paper's town): lat, lon deg, height m.
-DEFAULT_ORIGIN_GEODETIC = (51.3500, -2.0000, 120.0)
+DEFAULT_ORIGIN_GEODETIC = (DEVIZES_LAT_DEG, DEVIZES_LON_DEG, DEVIZES_ALT_M)
 LANE_WIDTH_M = 3.5
 WEAVER_ID = "weaver"
 PAPER_VEHICLE_ID = "car"

@@ -85,16 +85,16 @@ def test_step_refuses_free_running_clock_and_backwards_time():
 
 def test_geodetic_origin_defaults_to_devizes_and_round_trips():
     origin = GeodeticOrigin()
-    assert (origin.lat_deg, origin.lon_deg, origin.alt_m) == (51.3506, -1.9945, 100.0)
+    assert (origin.lat_deg, origin.lon_deg, origin.alt_m) == (51.35, -2.0, 120.0)
     rng = np.random.default_rng(7)
     for p in rng.uniform([-3000, -3000, 0], [3000, 3000, 900], size=(5, 3)):
         lat, lon, alt = origin.enu_to_geodetic(p)
         # independent check against pymap3d's forward conversion
-        e, n, u = pymap3d.geodetic2enu(lat, lon, alt, 51.3506, -1.9945, 100.0)
+        e, n, u = pymap3d.geodetic2enu(lat, lon, alt, 51.35, -2.0, 120.0)
         np.testing.assert_allclose([e, n, u], p, atol=1e-6)
         np.testing.assert_allclose(origin.geodetic_to_enu(lat, lon, alt), p, atol=1e-6)
     lat, lon, _ = origin.enu_to_geodetic(np.array([0.0, 1000.0, 0.0]))  # 1 km north
-    assert lat - 51.3506 == pytest.approx(1000.0 / 111_250.0, rel=5e-3) and lon == pytest.approx(-1.9945)
+    assert lat - 51.35 == pytest.approx(1000.0 / 111_250.0, rel=5e-3) and lon == pytest.approx(-2.0)
 
 
 @pytest.mark.parametrize(("field", "value"), [("lat_deg", 91.0), ("lon_deg", float("nan")), ("alt_m", 1e6)])

@@ -295,7 +295,7 @@ def test_request_message_autopilot_version_and_gimbal_information(ardupilot):
     assert ack.result == M.MAV_RESULT_FAILED  # ArduPilot refuses it (AUTOPILOTS.md)
     assert command(conn, v, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION).result == 0
     home = wait_msg(conn, "HOME_POSITION")
-    assert (home.latitude, home.longitude, home.altitude) == (513506000, -19945000, 100000)
+    assert (home.latitude, home.longitude, home.altitude) == (513500000, -20000000, 120000)
     assert command(conn, v, M.MAV_CMD_DO_FENCE_ENABLE, 1).result == M.MAV_RESULT_UNSUPPORTED
     conn.mav.mission_request_list_send(v.sysid, 1)
     assert wait_msg(conn, "MISSION_COUNT").count == 0
@@ -356,7 +356,8 @@ def _roi_scenario(v: Vehicle, conn, kind: str) -> None:
             errors.append(_gimbal_error_deg(v, m, target_enu))
     assert len(errors) >= 20
     assert errors[0] > 10.0 and max(errors[-10:]) < 0.05  # it slewed from straight down onto the target
-    assert np.all(np.diff(errors[: errors.index(min(errors))]) <= 1e-6)  # ... always moving towards it
+    slewing = errors[: next(i for i, e in enumerate(errors) if e < 0.05)]  # float32 q jitters once on target
+    assert np.all(np.diff(slewing) <= 1e-6)  # ... always moving towards it
     assert command(conn, v, M.MAV_CMD_DO_SET_ROI_NONE).result == M.MAV_RESULT_ACCEPTED
 
 
