@@ -177,6 +177,18 @@ def record_alerts(db):
         return rec.alerts()
 
 
+def wait_sent(db, text):
+    """The record marks the alert of ``text`` sent (after the send: a bounded wait)."""
+    deadline = time.monotonic() + WAIT_S
+    while time.monotonic() < deadline:
+        rows = [r for r in record_alerts(db) if r.alert.text == text]
+        if rows and rows[0].sent:
+            assert rows[0].delivered and not rows[0].failed, rows[0]
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"alert {text!r} not marked sent in {WAIT_S} s")
+
+
 def test_weaving_alerted_everywhere_ordinary_not_and_kill_9_then_restart_carries_on(rig):
     procs, cmd, pub, v1, v2, gcs, db = rig
     gl, next_seq, runs = start_groundlink(procs, cmd, pub, "groundlink-1")
@@ -197,8 +209,8 @@ def test_weaving_alerted_everywhere_ordinary_not_and_kill_9_then_restart_carries
         got = v.statustexts.wait_for(lambda r: r.text == first.text, WAIT_S)
         assert got is not None, [r.text for r in v.statustexts.records()]
         assert got.severity == M.MAV_SEVERITY_CRITICAL
-    rows = record_alerts(db)
-    assert any(r.alert.text == first.text and r.sent for r in rows)
+    assert any(r.alert.text == first.text for r in record_alerts(db))  # written before it was sent
+    wait_sent(db, first.text)
     deadline = time.monotonic() + WAIT_S
     while not any(a.text == first.text for a in pub.pump_alerts()) and time.monotonic() < deadline:
         pub.bus.wait(0.2)
@@ -209,10 +221,12 @@ def test_weaving_alerted_everywhere_ordinary_not_and_kill_9_then_restart_carries
         time.sleep(0.05)
     assert [c[1] for c in v1.commands_log] == [M.MAV_CMD_DO_SET_ROI_LOCATION] and not v2.commands_log
 
-    # --- mid-run: ordinary traffic goes on, then kill -9
-    t_mid = np.arange(52.0, 56.0, feed.T_S)
+    # --- mid-run: ordinary traffic goes on, and the ground link is killed (-9) while it comes in
+    t_mid = np.arange(52.0, 60.0, feed.T_S)
+    killer = threading.Timer(t_mid.size * PACE_S / 2, gl.signal, args=(9,))
+    killer.start()
     pub.publish_steps(t_mid, {k: v[t1.size: t1.size + t_mid.size] for k, v in ordinary_long.items()})
-    gl.signal(9)
+    killer.join()
     assert gl.wait(10.0) == -9
     heard_before_kill = gcs.snapshot()
     recorded = record_alerts(db)
@@ -224,9 +238,9 @@ def test_weaving_alerted_everywhere_ordinary_not_and_kill_9_then_restart_carries
     # --- restart on the same record: alerting resumes, the sequence continues
     gl2, next_seq2, runs2 = start_groundlink(procs, cmd, pub, "groundlink-2")
     assert runs2 == 2 and next_seq2 == max(r.alert.seq for r in recorded) + 1
-    t2 = np.arange(56.0, 104.0, feed.T_S)
+    t2 = np.arange(60.0, 108.0, feed.T_S)
     off = t1.size + t_mid.size
-    tracks2 = {W2: feed.weaving_states(t2, 57.0, seed=2, start_xy=(300.0, -200.0), heading_rad=2.0),
+    tracks2 = {W2: feed.weaving_states(t2, 61.0, seed=2, start_xy=(300.0, -200.0), heading_rad=2.0),
                **{k: v[off: off + t2.size] for k, v in ordinary_long.items()}}
     pub.publish_steps(t2, tracks2, order=(2, 1))  # UAV 2 publishes first now: it sees W2
     second = gcs.wait_for(lambda t: "WORRYING" in t.text and "trk 2.1.12 weaving" in t.text)
@@ -234,7 +248,8 @@ def test_weaving_alerted_everywhere_ordinary_not_and_kill_9_then_restart_carries
         assert v.statustexts.wait_for(lambda r: r.text == second.text, WAIT_S) is not None
     rows = record_alerts(db)
     w2 = [r for r in rows if r.alert.track_id == W2 and r.alert.behaviour == "weaving"]
-    assert len(w2) == 1 and w2[0].alert.seq >= next_seq2 and w2[0].run_id == 2 and w2[0].sent
+    assert len(w2) == 1 and w2[0].alert.seq >= next_seq2 and w2[0].run_id == 2
+    wait_sent(db, second.text)
     assert {r.alert.track_id for r in rows} == {W1, W2}
     assert [r.alert.seq for r in rows] == list(range(1, len(rows) + 1))
     deadline = time.monotonic() + WAIT_S
