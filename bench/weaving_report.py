@@ -1,6 +1,6 @@
 """The weaving scenario through the full chain at the paper's noise, reported in the manner of Figures 9-14.
 
-    python -m groundlink.weaving_report --seed 0 --out out/weaving [--speed 12] [--seeds 0]
+    python -m bench.weaving_report --seed 0 --out out/weaving [--speed 12] [--seeds 0]
 
 Section 6.3's weaving vehicle (sitl.traffic.scenarios.weaving: left lane change at 31.5 s and back 4 s
 later, right at 39 s and back 4 s later, an abrupt lane change near 50 s), two UAVs on the paper's orbits
@@ -302,7 +302,7 @@ def seed_shares(n: int, speed_mps: float = 12.0) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m groundlink.weaving_report",
+    p = argparse.ArgumentParser(prog="python -m bench.weaving_report",
                                 description=__doc__.split("\n")[0])
     p.add_argument("--seed", type=int, default=0, help="scenario and noise seed (default 0)")
     p.add_argument("--out", type=Path, default=Path("out/weaving"), help="output directory")

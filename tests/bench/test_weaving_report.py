@@ -1,4 +1,4 @@
-"""groundlink.weaving_report: the Figures 9-14 report of the weaving scenario through the full chain."""
+"""bench.weaving_report: the Figures 9-14 report of the weaving scenario through the full chain."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from groundlink import weaving_report as wr
+from bench import weaving_report as wr
 
 
 @pytest.fixture(scope="module")
