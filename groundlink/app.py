@@ -68,7 +68,7 @@ __all__ = ["Counters", "GroundLinkApp", "main", "setup_logging"]
 LOGGER_NAME = "groundlink.app"
 ROOT_LOGGER = "groundlink"
 LOOP_WAIT_S = 0.05  # longest sleep of the loop
-DRAIN_PER_STEP = 32  # batches handled per pass, so that the watchdog and status keep their pace
+STEP_BUDGET_S = 1.0  # wall time of one pass over the queued batches (watchdog, status between passes)
 RX_CAPACITY = 8192  # fused batches queued (2 UAVs x 2 Hz: more than half an hour of stall)
 EXIT_OK, EXIT_FAILURE, EXIT_CONFIG = 0, 1, 2
 _PRIORITY = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3, logging.CRITICAL: 2}
@@ -236,11 +236,18 @@ class GroundLinkApp:
                 self._loop_max_s = 0.0
 
     def step(self) -> int:
-        """One pass over the queued fused batches (at most DRAIN_PER_STEP); returns how many."""
-        samples = self.rx.drain(DRAIN_PER_STEP) if self.bus is not None else []
-        for s in samples:
-            self.on_sample(s.key, s.payload)
-        return len(samples)
+        """One pass over the queued fused batches, for at most STEP_BUDGET_S of wall time (so that the
+        watchdog and the status line keep their pace however busy the chain is); returns how many."""
+        if self.bus is None:
+            return 0
+        start, n = self.wall(), 0
+        while self.wall() - start < STEP_BUDGET_S:
+            samples = self.rx.drain(1)
+            if not samples:
+                break
+            self.on_sample(samples[0].key, samples[0].payload)
+            n += 1
+        return n
 
     # ------------------------------------------------------------------------------- input
 

@@ -6,6 +6,8 @@ The weaving feed is the clean one of tests.integration.fused_feed; ordinary vehi
 
 from __future__ import annotations
 
+import socket
+import threading
 import time
 
 import groundlink._mavlink2  # noqa: F401  -- MAVLink 2 before pymavlink
@@ -20,6 +22,7 @@ from groundlink.app import GroundLinkApp
 from groundlink.config import parse_config
 from groundlink.record import Record
 from payload import keys, wire
+from payload.adapters.sd_notify import Notifier
 from sitl.clock import SimClock
 from sitl.flight import OrbitFlight
 from sitl.vehicle import Vehicle, VehicleConfig, wait_until
@@ -236,3 +239,31 @@ def test_restart_resends_what_was_written_but_not_sent_and_continues_the_sequenc
     finally:
         app.shutdown()
         gcs.close()
+
+
+def test_run_loop_notifies_ready_watchdog_status_and_stopping(tmp_path):
+    """run() over a real (unconnected) Zenoh bus, systemd's notification socket emulated."""
+    path = str(tmp_path / "notify")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(path)
+    sock.settimeout(WAIT_S)
+    gcs = Gcs()
+    cfg = make_config(tmp_path / "r.db", gcs.port, zenoh={"mode": "peer", "multicast_scouting": False},
+                      process={"status_interval_s": 0.2})
+    notifier = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "200000"})
+    app = GroundLinkApp(cfg, notifier=notifier)
+    codes = []
+    th = threading.Thread(target=lambda: codes.append(app.run()))
+    th.start()
+    got: list[str] = []
+    try:
+        while not ({"READY=1", "WATCHDOG=1"} <= set(got) and any(g.startswith("STATUS=swarm=") for g in got)):
+            got += sock.recv(4096).decode().splitlines()
+    finally:
+        app.request_stop()
+        th.join(WAIT_S)
+        gcs.close()
+    while "STOPPING=1" not in got:
+        got += sock.recv(4096).decode().splitlines()
+    sock.close()
+    assert codes == [0] and got.index("READY=1") < got.index("STOPPING=1")
