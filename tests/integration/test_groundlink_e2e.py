@@ -200,6 +200,9 @@ def test_weaving_alerted_everywhere_ordinary_not_and_kill_9_then_restart_carries
     ordinary_long = dict(zip(ORDINARY, feed.ordinary(np.arange(0.0, 120.0, feed.T_S), rng, 2), strict=True))
     tracks1 = {W1: feed.weaving_states(t1, 1.0, seed=1),
                **{k: v[: t1.size] for k, v in ordinary_long.items()}}
+    pub.bus.publish(pub.keys[1], b"GWAT not a track batch")  # refused and counted, never a crash
+    stray = feed.batches(1, t1[:1], {ORDINARY[0]: tracks1[ORDINARY[0]][:1]})[0]
+    pub.bus.publish(pub.keys[2], wire.encode(stray))
     pub.publish_steps(t1, tracks1, order=(1, 2))
 
     first = gcs.wait_for(lambda t: "WORRYING" in t.text and "trk 1.1.11 weaving" in t.text)
@@ -220,6 +223,9 @@ def test_weaving_alerted_everywhere_ordinary_not_and_kill_9_then_restart_carries
     while not v1.commands_log and time.monotonic() < deadline:
         time.sleep(0.05)
     assert [c[1] for c in v1.commands_log] == [M.MAV_CMD_DO_SET_ROI_LOCATION] and not v2.commands_log
+
+    refused = gl.wait_line(r"status: .* refused=(\S+)", WAIT_S).group(1)
+    assert "key_mismatch=1" in refused and refused != "0", refused  # UAV 1's batch on UAV 2's key
 
     # --- mid-run: ordinary traffic goes on, and the ground link is killed (-9) while it comes in
     t_mid = np.arange(52.0, 60.0, feed.T_S)
