@@ -21,9 +21,9 @@ A scan:
    misses, when fewer than ``keep_m`` of its last ``keep_n`` scans had a detection, or when its
    position standard deviation (sqrt of the largest eigenvalue of ``H P H^T``) exceeds
    ``max_position_std_m``.
-6. **Initiate** from measurements no track took (and that lie outside the ``init_exclusion_d2``
-   Mahalanobis neighbourhood of every track): three-point initiation (eq. 7). A measurement first
-   starts a one-point candidate; a later measurement within reach of it (distance at most
+6. **Initiate** from measurements no track took (optionally only those outside the
+   ``init_exclusion_d2`` Mahalanobis neighbourhood of every track): three-point initiation (eq. 7).
+   A measurement first starts a one-point candidate; a later measurement within reach of it (distance at most
    ``max_speed_mps * dt`` plus ``n`` sigma of the two noises) makes it a two-point candidate; a third
    measurement that passes a chi-square gate around the constant-velocity extrapolation of the two
    (noise of the three points plus an unknown acceleration of standard deviation
@@ -115,11 +115,11 @@ class TrackerConfig:
         init_max_misses: scans without a point a candidate may wait before it is dropped (0: the
             three points must come from consecutive scans).
         init_exclusion_d2: a measurement within this squared Mahalanobis distance of a track does not
-            start candidates (None: the track gate itself). Small (2.0, about 1.4 sigma) by default: a
-            measurement a track did not take is almost always another vehicle's, and in town traffic
-            the gate (up to ~35 m across with 10 m range noise) would hide vehicles near tracked ones;
-            measured on bench.tracker's traffic, 2.0 misses 3-5x fewer vehicles for a few more
-            short-lived false tracks.
+            start candidates (None: the track gate itself; 0, the default: every measurement no track
+            took may start one). In town traffic the gate (up to ~35 m across with 10 m range noise)
+            hides vehicles near tracked ones: on bench.tracker's traffic, the gate as exclusion misses
+            1.7x (300 vehicles) to 3x (100) more vehicles than none, for no fewer false tracks (the
+            ``keep`` rule ends the duplicates that a measurement left over by a track could start).
         keep_m, keep_n: a confirmed track is also deleted when fewer than ``keep_m`` of its last
             ``keep_n`` scans had a detection (0 disables): it catches tracks that live on stray
             detections of a neighbour. Lower it for detection probabilities below ~0.7 (at pd 0.9 a
@@ -142,7 +142,7 @@ class TrackerConfig:
     max_speed_mps: float = 40.0
     max_accel_mps2: float = 6.0
     init_gate_probability: float = 0.997
-    init_exclusion_d2: float | None = 2.0
+    init_exclusion_d2: float | None = 0.0
     init_accel_prior: bool = True
     init_max_misses: int = 1
     init_speed_prior: bool = True
