@@ -15,7 +15,9 @@ One loop on one thread (zenoh callbacks only queue, payload.adapters.zenoh_bus):
    Time is the messages' ``t_s``, never the wall clock.
 4. **Track end.** A track without an estimate for ``tracks.timeout_s`` of message time (against the
    newest message time seen) is flushed through the chain (its last samples decided), closed in the
-   record, then forgotten.
+   record, then forgotten. A batch older than that is late (refused, ``time_backwards``), unless
+   several come in increasing time: the message clock restarted, every track is closed and the
+   picture starts again.
 5. **Alerts** (groundlink.alerting.Alerter): repeats suppressed (groundlink.alerts.RepeatFilter),
    the alert written and committed to the record, then sent as STATUSTEXT to the GCS links and every
    UAV's autopilot (groundlink.adapters.mavlink_out) and published on Zenoh as the structured Alert
@@ -69,6 +71,7 @@ LOGGER_NAME = "groundlink.app"
 ROOT_LOGGER = "groundlink"
 LOOP_WAIT_S = 0.05  # longest sleep of the loop
 STEP_BUDGET_S = 1.0  # wall time of one pass over the queued batches (watchdog, status between passes)
+CLOCK_RESET_BATCHES = 5  # consecutive batches far in the past that mean the message clock restarted
 RX_CAPACITY = 8192  # fused batches queued (2 UAVs x 2 Hz: more than half an hour of stall)
 EXIT_OK, EXIT_FAILURE, EXIT_CONFIG = 0, 1, 2
 _PRIORITY = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3, logging.CRITICAL: 2}
@@ -143,6 +146,7 @@ class GroundLinkApp:
         self._stop = threading.Event()
         self._logged: dict[str, float] = {}
         self._loop_max_s = 0.0
+        self._behind: list[float] = []
         self._roi_rank = LEVEL_RANK[config.mavlink.roi_level]
         self._uav_sysids = {u.sysid for u in config.mavlink.uavs}
 
@@ -280,8 +284,13 @@ class GroundLinkApp:
     def on_batch(self, batch: wire.TrackBatch) -> None:
         """The tracks of one fused batch (module doc, steps 2-6)."""
         c = self.counters
-        c.batches += 1
         t = float(batch.t_s)
+        if self.t_latest_s is not None and t < self.t_latest_s - self.config.tracks.timeout_s:
+            if not self._clock_went_back(batch):
+                return
+        else:
+            self._behind = []
+        c.batches += 1
         if self.t_latest_s is None or t > self.t_latest_s:
             self.t_latest_s = t
         kept: list[int] = []
@@ -317,12 +326,32 @@ class GroundLinkApp:
                 self._error("record_history", exc)
         self.close_stale()
 
-    def close_stale(self) -> list[int]:
-        """Close the tracks without an estimate for ``tracks.timeout_s`` of message time (module doc)."""
+    def _clock_went_back(self, batch: wire.TrackBatch) -> bool:
+        """A batch older than every open track's time-out: a late one (refused, ``time_backwards``),
+        or the message clock restarted (a replay, a restarted simulation) once CLOCK_RESET_BATCHES
+        such batches in increasing time have come: then every track is closed and the picture starts
+        again from this time. True when the batch is to be taken."""
+        t = float(batch.t_s)
+        if self._behind and t <= self._behind[-1]:
+            self._behind = []
+        self._behind.append(t)
+        if len(self._behind) < CLOCK_RESET_BATCHES:
+            self._refuse("time_backwards", f"uav {batch.uav_id} batch at t_s={t:.3f}, "
+                         f"more than tracks.timeout_s before {self.t_latest_s:.3f}")
+            return False
+        self.log.warning("message clock went back from t_s=%.3f to %.3f: %d track(s) closed, starting again",
+                         self.t_latest_s, t, len(self.tracks))
+        self.close_stale(everything=True)
+        self.t_latest_s, self._behind = None, []
+        return True
+
+    def close_stale(self, everything: bool = False) -> list[int]:
+        """Close the tracks without an estimate for ``tracks.timeout_s`` of message time (module doc),
+        or ``everything``."""
         if self.t_latest_s is None:
             return []
         limit = self.t_latest_s - self.config.tracks.timeout_s
-        stale = [tid for tid, tr in self.tracks.items() if tr.last_t_s < limit]
+        stale = [tid for tid, tr in self.tracks.items() if everything or tr.last_t_s < limit]
         for tid in stale:
             tr = self.tracks.pop(tid)
             try:

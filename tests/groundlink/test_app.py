@@ -267,3 +267,15 @@ def test_run_loop_notifies_ready_watchdog_status_and_stopping(tmp_path):
         got += sock.recv(4096).decode().splitlines()
     sock.close()
     assert codes == [0] and got.index("READY=1") < got.index("STOPPING=1")
+
+
+def test_late_batch_refused_and_a_restarted_message_clock_starts_the_picture_again(small):
+    app, gcs, db = small
+    app.on_sample(fused_key(1), wire.encode(one_batch(t=100.0, ids=(5,))))
+    app.on_sample(fused_key(1), wire.encode(one_batch(t=1.0, ids=(6,))))  # 99 s late
+    assert set(app.tracks) == {5} and app.counters.refused["time_backwards"] == 1
+    for k in range(1, 5):  # the clock goes on from there: restarted (5 batches in increasing time)
+        app.on_sample(fused_key(1), wire.encode(one_batch(t=1.0 + 0.5 * k, ids=(6,))))
+    assert app.counters.refused["time_backwards"] == 4
+    assert set(app.tracks) == {6} and app.counters.tracks_closed == 1 and app.t_latest_s == 3.0
+    assert {s.track_id: s.closed_t_s for s in app.record.tracks()}[5] == 100.0
