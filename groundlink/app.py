@@ -24,10 +24,10 @@ One loop on one thread (zenoh callbacks only queue, payload.adapters.zenoh_bus):
    (groundlink.adapters.zenoh_alerts). With ``mavlink.roi``, the UAV that last published the
    vehicle (if it is one of ``mavlink.uavs``) is told to point its gimbal at it
    (MAV_CMD_DO_SET_ROI_LOCATION) for alerts of ``mavlink.roi_level`` or above.
-6. **Record** (groundlink.record, SQLite WAL): the alerts and behaviours, and every track's history
-   decimated to ``record.decimate_s``. A restarted ground link opens the same record and carries on:
-   the repeat filter is seeded from the record's alerts, alerts written but never marked sent are sent
-   again, and ``seq`` continues.
+6. **Record** (groundlink.record, SQLite WAL): the alerts and behaviours, every track's history
+   decimated to ``record.decimate_s`` and its mode timeline (for the report's map and timelines).
+   A restarted ground link opens the same record and carries on: the repeat filter is seeded from
+   the record's alerts, alerts written but never marked sent are sent again, and ``seq`` continues.
 
 Health: ``READY=1`` (sd_notify, payload.adapters.sd_notify) and a ``READY`` log line once the
 record, bus, subscription and MAVLink links are up; ``WATCHDOG=1`` from the loop; a status line with
@@ -58,7 +58,7 @@ from groundlink.adapters.zenoh_in import FusedTracksIn, decode_fused
 from groundlink.alerting import Alerter
 from groundlink.alerts import LEVEL_RANK, RaisedBehaviour, RepeatFilter
 from groundlink.chain import Alert as ChainAlert
-from groundlink.chain import LiveConfig, LiveTrack, live_flush, live_step
+from groundlink.chain import LiveConfig, LiveTrack, live_flush, live_step, recognise_track, smooth_estimates
 from groundlink.config import Config, ConfigError, load_config
 from groundlink.record import Record
 from payload import keys, wire
@@ -101,6 +101,7 @@ class _Track:
     live: LiveTrack
     last_t_s: float
     seen_by: int  # the UAV that published its newest estimate
+    since_modes: int = 0  # estimates since its modes were last recorded
 
 
 def _summary(c: Counter[str]) -> str:
@@ -147,6 +148,7 @@ class GroundLinkApp:
         self._logged: dict[str, float] = {}
         self._loop_max_s = 0.0
         self._behind: list[float] = []
+        self._modes_every = max(1, self.live_config.history // 2)
         self._roi_rank = LEVEL_RANK[config.mavlink.roi_level]
         self._uav_sysids = {u.sysid for u in config.mavlink.uavs}
 
@@ -315,7 +317,10 @@ class GroundLinkApp:
                 continue
             kept.append(j)
             for a in alerts:
-                self._raise(tid, a)
+                self._raise(tid, a, tr.seen_by)
+            tr.since_modes += 1
+            if tr.since_modes >= self._modes_every:
+                self._record_modes(tid, tr, final=False)
         if kept and self.record is not None:
             idx = np.array(kept)
             st = batch.state[idx]
@@ -360,7 +365,8 @@ class GroundLinkApp:
                 self._error("chain", exc)
                 alerts = []
             for a in alerts:
-                self._raise(tid, a)
+                self._raise(tid, a, tr.seen_by)
+            self._record_modes(tid, tr, final=True)
             if self.record is not None:
                 try:
                     self.record.close_track(tid, tr.last_t_s)
@@ -371,9 +377,27 @@ class GroundLinkApp:
             self.alerter.repeat.prune(self.t_latest_s)
         return stale
 
+    def _record_modes(self, track_id: int, tr: _Track, final: bool) -> None:
+        """The modes of a track's decided samples (all of them when ``final``) into the record's mode
+        timeline: recognition of the kept history, once per half a history (and at the end), so that
+        every sample is covered at a small fraction of the chain's cost (recognition runs every
+        ``recognition.every_samples``)."""
+        tr.since_modes = 0
+        live = tr.live
+        if self.record is None or live.t_s.size == 0:
+            return
+        cfg = self.live_config
+        try:
+            sm = smooth_estimates(live.t_s, live.x_f, live.P_f, cfg.alpha, cfg.sigma_m)
+            modes = recognise_track(sm, cfg.profile, cfg.behaviours).modes
+            sel = (modes >= 0) & (sm.t_s <= (np.inf if final else live.decided_t_s))
+            self.record.add_modes(track_id, sm.t_s[sel], modes[sel].astype(np.int64))
+        except Exception as exc:  # noqa: BLE001 -- the mode timeline is not worth stopping the alerts for
+            self._error("record_modes", exc)
+
     # ------------------------------------------------------------------------------- alerts
 
-    def _raise(self, track_id: int, a: ChainAlert) -> None:
+    def _raise(self, track_id: int, a: ChainAlert, seen_by: int | None) -> None:
         o = self.config.origin
         lat, lon, _ = pymap3d.enu2geodetic(a.x_m, a.y_m, 0.0, o.lat_deg, o.lon_deg, o.alt_m)
         self.counters.raised += 1
@@ -389,8 +413,7 @@ class GroundLinkApp:
             return
         self.counters.alerts += 1
         self.log.warning("ALERT seq=%d %s (t_s=%.1f)", alert.seq, alert.text, alert.t_s)
-        tr = self.tracks.get(track_id)
-        uav = tr.seen_by if tr is not None else None
+        uav = seen_by
         if (self.config.mavlink.roi and LEVEL_RANK[alert.level] >= self._roi_rank and uav in self._uav_sysids
                 and self.mavlink is not None):
             try:

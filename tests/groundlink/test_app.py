@@ -157,6 +157,10 @@ def test_track_ended_is_closed_after_its_timeout_and_forgotten(run):
     assert all(summary[t].closed_t_s is None for t in ORDINARY)
     assert np.diff(hist.t_s).min() >= 1.0 - 1e-9  # decimated to record.decimate_s = 1 s
     assert hist.t_s.size >= 40
+    with Record(db, readonly=True) as rec:
+        mt, mm = rec.mode_timeline(W)
+    assert {2, 7, 4} <= set(mm.tolist())  # its lane changes both ways, and driving ahead, in the record
+    assert mt[0] >= 1.0 and mt[-1] <= 43.0 and np.all(np.diff(mt) > 0)
 
 
 def test_roi_sent_to_the_uav_that_sees_the_worrying_vehicle(run):
