@@ -3,7 +3,8 @@ tracks published over Zenoh by this test (as two UAVs' payloads would: the same 
 two emulated vehicles (sitl.vehicle) over MAVLink TCP and a pymavlink GCS over UDP.
 
 - A weaving vehicle (clean estimates, tests.integration.fused_feed) raises a worrying alert that
-  reaches the GCS and both vehicles as STATUSTEXT, the Zenoh alerts key as a structured Alert, and
+  reaches the GCS, the alert console (`groundwatch-groundlink console --plain`, its own process) and
+  both vehicles as STATUSTEXT, the Zenoh alerts key as a structured Alert, and
   is in the SQLite record; the UAV that publishes it first is told to point its gimbal at it (ROI).
 - Ordinary vehicles raise nothing.
 - `kill -9` mid-run, then a restart on the same record: every alert the GCS had received is in the
@@ -32,7 +33,7 @@ from sitl.clock import SimClock
 from sitl.flight import OrbitFlight
 from sitl.vehicle import Vehicle, VehicleConfig
 from tests.integration import fused_feed as feed
-from tests.integration.procs import VENV_BIN, ProcGroup, free_tcp_port, loopback
+from tests.integration.procs import VENV_BIN, ProcGroup, free_tcp_port, free_udp_base, loopback
 
 M = mavutil.mavlink
 SWARM = "gle2e"
@@ -131,6 +132,10 @@ def rig(tmp_path):
     pub = Publisher(loopback(zport))
     v1, v2 = vehicle(0), vehicle(1)
     gcs = GcsListener()
+    cport = free_udp_base(1)
+    console = procs.start("console", [str(VENV_BIN / "groundwatch-groundlink"), "console", "--plain",
+                                      "--mavlink", f"udpin:127.0.0.1:{cport}"], env={"PYTHONUNBUFFERED": "1"})
+    console.wait_line(r"console: listening on", WAIT_S)
     db = tmp_path / "record.db"
     cfg = tmp_path / "groundlink.toml"
     cfg.write_text(f"""
@@ -141,7 +146,7 @@ mode = "peer"
 connect = ["{loopback(zport)}"]
 multicast_scouting = false
 [mavlink]
-gcs_urls = ["udpout:127.0.0.1:{gcs.port}"]
+gcs_urls = ["udpout:127.0.0.1:{gcs.port}", "udpout:127.0.0.1:{cport}"]
 uavs = [
   {{ sysid = {v1.sysid}, url = "{v1.addresses[0]}" }},
   {{ sysid = {v2.sysid}, url = "{v2.addresses[0]}" }},
@@ -156,7 +161,7 @@ status_interval_s = 1.0
 """)
     cmd = [str(VENV_BIN / "groundwatch-groundlink"), "run", "--config", str(cfg)]
     try:
-        yield procs, cmd, pub, v1, v2, gcs, db
+        yield procs, cmd, pub, v1, v2, gcs, db, console
     finally:
         procs.close()
         pub.close()
@@ -190,7 +195,7 @@ def wait_sent(db, text):
 
 
 def test_weaving_alerted_everywhere_ordinary_not_and_kill_9_then_restart_carries_on(rig):
-    procs, cmd, pub, v1, v2, gcs, db = rig
+    procs, cmd, pub, v1, v2, gcs, db, console = rig
     gl, next_seq, runs = start_groundlink(procs, cmd, pub, "groundlink-1")
     assert (next_seq, runs) == (1, 1)
 
@@ -208,6 +213,7 @@ def test_weaving_alerted_everywhere_ordinary_not_and_kill_9_then_restart_carries
     first = gcs.wait_for(lambda t: "WORRYING" in t.text and "trk 1.1.11 weaving" in t.text)
     assert first.severity == M.MAV_SEVERITY_CRITICAL and first.complete
     assert (first.src_system, first.src_component) == (250, 191)
+    console.wait_line(r"CRITICAL level=worrying track=1\.1\.11 behaviour=weaving pos=\S+ from=250/", WAIT_S)
     for v in (v1, v2):
         got = v.statustexts.wait_for(lambda r: r.text == first.text, WAIT_S)
         assert got is not None, [r.text for r in v.statustexts.records()]
@@ -250,6 +256,7 @@ def test_weaving_alerted_everywhere_ordinary_not_and_kill_9_then_restart_carries
                **{k: v[off: off + t2.size] for k, v in ordinary_long.items()}}
     pub.publish_steps(t2, tracks2, order=(2, 1))  # UAV 2 publishes first now: it sees W2
     second = gcs.wait_for(lambda t: "WORRYING" in t.text and "trk 2.1.12 weaving" in t.text)
+    console.wait_line(r"CRITICAL level=worrying track=2\.1\.12 behaviour=weaving", WAIT_S)
     for v in (v1, v2):
         assert v.statustexts.wait_for(lambda r: r.text == second.text, WAIT_S) is not None
     rows = record_alerts(db)
