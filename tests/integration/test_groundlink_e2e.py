@@ -230,8 +230,9 @@ def test_weaving_alerted_everywhere_ordinary_not_and_kill_9_then_restart_carries
         time.sleep(0.05)
     assert [c[1] for c in v1.commands_log] == [M.MAV_CMD_DO_SET_ROI_LOCATION] and not v2.commands_log
 
-    refused = gl.wait_line(r"status: .* refused=(\S+)", WAIT_S).group(1)
-    assert "key_mismatch=1" in refused and refused != "0", refused  # UAV 1's batch on UAV 2's key
+    # both refused, by reason: UAV 1's batch on UAV 2's key (key_mismatch) and the garbage
+    refused = gl.wait_line(r"status: .* refused=(\S*key_mismatch=1\S*)", WAIT_S).group(1)
+    assert sorted(int(kv.split("=")[1]) for kv in refused.split(",")) == [1, 1], refused
 
     # --- mid-run: ordinary traffic goes on, and the ground link is killed (-9) while it comes in
     t_mid = np.arange(52.0, 60.0, feed.T_S)
