@@ -283,3 +283,24 @@ def test_late_batch_refused_and_a_restarted_message_clock_starts_the_picture_aga
     assert app.counters.refused["time_backwards"] == 4
     assert set(app.tracks) == {6} and app.counters.tracks_closed == 1 and app.t_latest_s == 3.0
     assert {s.track_id: s.closed_t_s for s in app.record.tracks()}[5] == 100.0
+
+
+def test_start_up_failure_returns_1_without_ready(tmp_path):
+    """A MAVLink link that cannot be opened (its UDP port taken) ends run() with 1, no READY sent."""
+    busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    busy.bind(("127.0.0.1", 0))
+    path = str(tmp_path / "notify")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(path)
+    sock.settimeout(WAIT_S)
+    try:
+        cfg = parse_config({"record": {"path": str(tmp_path / "r.db")},
+                            "mavlink": {"gcs_urls": [f"udpin:127.0.0.1:{busy.getsockname()[1]}"]}})
+        app = GroundLinkApp(cfg, notifier=Notifier({"NOTIFY_SOCKET": path}))
+        assert app.run() == 1
+        got = sock.recv(4096).decode().splitlines()
+        assert "STOPPING=1" in got and "READY=1" not in got
+        assert app.record is None and app.mavlink is None  # everything opened was closed again
+    finally:
+        busy.close()
+        sock.close()
