@@ -68,6 +68,7 @@ from groundlink.chain import (
 from groundlink.profile import Profile, load_profile
 from groundlink.toml_lines import ConfigError
 from payload.maths.singer import DEFAULT_ALPHA, DEFAULT_SIGMA_M, DEFAULT_T_S
+from payload.wire.header import MAX_T_S
 
 REQUIRED = ("track_id", "t", "x", "y")
 COVARIANCE_SETS = (("sxx", "sxy", "syy"), ("sigma_x", "sigma_y"), ("sigma",))
@@ -125,6 +126,13 @@ def covariance_columns(header: Sequence[str]) -> tuple[str, ...]:
     return ("sigma",) if "sigma" in names else ()
 
 
+# Plausible bounds: |t| within the wire's limit (sim clocks and Unix time), positions within 10,000 km
+# of the ENU origin, covariance entries in m^2 below (10 km)^2. Beyond them the row is refused: the
+# maths would overflow into meaningless modes.
+_LIMITS = {"t": (-MAX_T_S, MAX_T_S), "x": (-1.0e7, 1.0e7), "y": (-1.0e7, 1.0e7)}
+_COVARIANCE_LIMIT = 1.0e8
+
+
 def _number(text: str, name: str) -> float:
     try:
         v = float(text)
@@ -132,6 +140,9 @@ def _number(text: str, name: str) -> float:
         raise ValueError(f"{name}={text!r}: not a number") from None
     if not math.isfinite(v):
         raise ValueError(f"{name}={text!r}: not finite")
+    lo, hi = _LIMITS.get(name, (-_COVARIANCE_LIMIT, _COVARIANCE_LIMIT))
+    if not lo <= v <= hi:
+        raise ValueError(f"{name}={text!r}: outside [{lo:g}, {hi:g}]")
     return v
 
 

@@ -128,3 +128,16 @@ def test_console_script_subcommand(tmp_path):
     assert "refused 6 of 304 rows" in proc.stderr and "track-hours/s" in proc.stderr  # summary, progress
     helptext = subprocess.run([exe, "classify", "--help"], capture_output=True, text=True, timeout=60).stdout
     assert "track-hours/s" in helptext  # the measured throughput in the epilog
+
+
+@pytest.mark.parametrize("row, field", [("a,1e300,0,0", "t"), ("a,1,1e300,0", "x"), ("a,1,0,-2e7", "y"),
+                                        ("a,-2e11,0,0", "t")])
+def test_absurd_values_are_refused_with_the_field_and_the_rest_kept(tmp_path, capsys, row, field):
+    good = [f"a,{0.5 * k:.1f},{12.0 * 0.5 * k:.3f},0.000" for k in range(40)]
+    src = tmp_path / "in.csv"
+    src.write_text("\n".join(["track_id,t,x,y", *good[:20], row, *good[20:]]) + "\n")
+    rc, out, _ = _run(tmp_path, input_path=src)
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert ":22: refused: " in err and f"{field}=" in err and "outside" in err
+    assert len(out.read_text().splitlines()) > 1  # the good rows still classified
