@@ -118,8 +118,9 @@ class MavlinkSection:
     """``[mavlink]``: where alerts go and the ground link's MAVLink identity (example file).
 
     ``gcs_urls``: ground control station links (``udpout:HOST:PORT``, ``udpin:HOST:PORT``,
-    ``tcp:HOST:PORT``); ``uavs``: one table per UAV ``{sysid, url, compid = 1}``; ``roi``: point the
-    gimbal of the UAV that sees a vehicle of level ``roi_level`` or above at it.
+    ``tcp:HOST:PORT``); ``uavs``: one table per UAV ``{sysid, url, compid = 1}`` (``sysid`` = the
+    UAV's payload ``uav.id``); ``roi``: point the gimbal of the UAV that sees a vehicle of level
+    ``roi_level`` or above at it.
     """
 
     gcs_urls: tuple[str, ...] = ()
