@@ -39,6 +39,7 @@ __all__ = ["MIN_UNIX_S", "SOURCES", "ClockMapper"]
 SOURCES = ("system_time", "timesync", "boot")
 MIN_UNIX_S = 946_684_800.0  # 2000-01-01T00:00:00Z: an autopilot's UNIX time before this is not set
 _MS_WRAP = 1 << 32
+_WRAP_WINDOW_MS = 60_000  # a uint32 ms wrap shows as a step from the last minute before 2**32 into the first
 
 
 def _positive(name: str, value: float) -> float:
@@ -108,9 +109,13 @@ class ClockMapper:
         ms = int(time_boot_ms)
         if not 0 <= ms < _MS_WRAP:
             raise ValueError(f"time_boot_ms={ms}: must be in [0, 2**32) (uint32 ms)")
-        if self._last_ms is not None and ms < self._last_ms - (_MS_WRAP >> 1):
+        # A wrap is the stamp going from just below 2**32 ms to just above 0; any other large
+        # backward step is a reboot, which observe_boot_s must see as one (49.7 days of uptime).
+        if (self._last_ms is not None and self._last_ms > _MS_WRAP - _WRAP_WINDOW_MS
+                and ms < _WRAP_WINDOW_MS):
             self._wraps += 1
-        elif self._last_ms is not None and ms > self._last_ms + (_MS_WRAP >> 1) and self._wraps > 0:
+        elif (self._last_ms is not None and self._last_ms < _WRAP_WINDOW_MS
+              and ms > _MS_WRAP - _WRAP_WINDOW_MS and self._wraps > 0):
             self._wraps -= 1  # a late packet from before the wrap
         self._last_ms = ms
         return (ms + self._wraps * _MS_WRAP) * 1e-3

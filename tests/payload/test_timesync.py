@@ -93,6 +93,13 @@ def test_time_boot_ms_wrap_is_unwrapped() -> None:
     assert m.boot_seconds(400) == pytest.approx(wrap_s + 0.4)
 
 
+def test_reboot_after_long_uptime_is_a_reboot_not_a_wrap() -> None:
+    m = ClockMapper(source="boot")
+    m.map_boot_ms(3_000_000_000)  # 34.7 days of uptime
+    assert m.map_boot_ms(1_000) == pytest.approx(1.0)  # rebooted: 1 s since boot, not 49.7 days ahead
+    assert m.counters["reboots"] == 1 and m.epoch == 1
+
+
 def test_timesync_takes_the_shortest_round_trip() -> None:
     rng = np.random.default_rng(21)
     local_minus_boot = 1_700_000_500.25  # the companion's clock at the autopilot's boot
