@@ -1,0 +1,407 @@
+"""``python -m sitl.demo`` (``make demo``): the whole system on one machine, each part its own process.
+
+Started, in this order, over real MAVLink UDP/TCP and Zenoh on loopback (127.0.0.1, free ports,
+multicast scouting off everywhere):
+
+1. the alert console, ``groundwatch-groundlink console --plain --mavlink udpin:127.0.0.1:P``;
+2. two payloads, ``groundwatch-payload --config payloadN.toml`` (uav 1 listens on Zenoh, uav 2 listens
+   and connects to uav 1; MAVLink ``udpin`` where its emulated vehicle sends);
+3. the ground link, ``groundwatch-groundlink run --config groundlink.toml`` (connects to both payloads,
+   STATUSTEXT to the console and to both emulated autopilots over their TCP ports);
+4. the SITL emulator, ``groundwatch-sitl run --traffic traffic.csv`` (two UAVs on the paper's orbits,
+   paper noise) with ``--record``: the traffic is the ``town`` scenario (``--vehicles`` ordinary drives
+   and the weaving vehicle, present from ``--weaver-start``) plus the paper's route vehicle ``car``
+   (sitl.traffic.scenarios.paper_route), written as a truth CSV the emulator reads.
+
+Each waits for its ``READY`` line (bounded: ``--ready-timeout``). While the run lasts, the console's
+alert lines are printed as they arrive, prefixed ``ALERT``; this process also listens on Zenoh to the
+fused tracks and the structured alerts. When the emulator ends (``--duration`` sim s at
+``--speedup``), the rest are stopped and a summary printed: fused tracks seen, fused error against the
+recorded truth (sitl.demo_score), alerts by behaviour and level (console, Zenoh, SQLite record, and the
+STATUSTEXTs the emulated autopilots logged) and whether the weaving vehicle was caught -- as it was:
+the project's default profile often misses weaving at the paper's noise (bench.recognition).
+
+Exit code 0; 1 if a component failed (exited early, not READY in time, or a non-zero exit when
+stopped); 130 on SIGINT/SIGTERM. Every child runs in its own process group and is stopped by PID in
+``finally`` (SIGTERM, then SIGKILL), so none is left behind; the PIDs are printed (``demo: pids``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import shutil
+import signal
+import sys
+import tempfile
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+from payload import keys, wire
+from payload.adapters.zenoh_bus import Bus, ZenohSettings
+from sitl.demo_procs import Child, ChildError, Children, free_tcp_base, free_tcp_port, free_udp_base, script
+from sitl.demo_score import score_fused, track_label
+from sitl.traffic.scenarios import ORBIT_CENTRE_XY_M, PAPER_VEHICLE_ID, WEAVER_ID, paper_route, town
+from sitl.traffic.truth import read_truth_csv, write_truth_csv
+
+__all__ = ["build_parser", "main", "write_traffic"]
+
+SETTLE_S = 20.0  # traffic seconds before the fused error is scored (initiation, confirmation, fusion)
+DRAIN_S = 3.0  # wall seconds after the emulator ends for the last alerts to arrive
+ALERT_RX = r"level=(?P<level>\S+) track=(?P<track>\S+) behaviour=(?P<behaviour>\S+)"
+
+
+def _say(msg: str) -> None:
+    print(f"demo: {msg}", flush=True)
+
+
+def write_traffic(path: Path, seed: int, vehicles: int, duration_s: float, weaver_start_s: float) -> int:
+    """The demo's traffic as a truth CSV at ``path``: town(``vehicles``, the weaver from
+    ``weaver_start_s``) plus the paper's route vehicle; returns the number of vehicles."""
+    traffic = town(seed, n_vehicles=vehicles, duration_s=duration_s, weaver_start_s=weaver_start_s)
+    car = paper_route(seed, duration_s=max(duration_s, 60.0))
+    traffic = traffic.with_trajectories([car])
+    write_truth_csv(traffic, path)
+    return len(traffic)
+
+
+def _payload_toml(uav: int, swarm: str, udp_port: int, listen: str, connect: list[str], state: Path) -> str:
+    # sped-up runs multiply wall-clock jitter: the same slack as tests/integration/procs.SPEEDUP_SLACK
+    return f"""
+[uav]
+id = {uav}
+swarm = "{swarm}"
+[mavlink]
+url = "udpin:127.0.0.1:{udp_port}"
+statustext_interval_s = 5.0
+stream_hz = 5.0
+[zenoh]
+mode = "peer"
+listen = ["{listen}"]
+connect = {json.dumps(connect)}
+multicast_scouting = false
+[fusion]
+peer_timeout_s = 4.0
+[pose]
+max_gap_s = 1.5
+max_wait_s = 2.0
+[process]
+status_interval_s = 5.0
+state_directory = "{state}"
+"""
+
+
+def _groundlink_toml(swarm: str, listen: str, connect: list[str], console_port: int, tcp_base: int,
+                     db: Path) -> str:
+    return f"""
+[swarm]
+name = "{swarm}"
+[zenoh]
+mode = "peer"
+listen = ["{listen}"]
+connect = {json.dumps(connect)}
+multicast_scouting = false
+[mavlink]
+gcs_urls = ["udpout:127.0.0.1:{console_port}"]
+uavs = [
+  {{ sysid = 1, url = "tcp:127.0.0.1:{tcp_base}" }},
+  {{ sysid = 2, url = "tcp:127.0.0.1:{tcp_base + 10}" }},
+]
+[record]
+path = "{db}"
+[process]
+status_interval_s = 5.0
+"""
+
+
+class Listener:
+    """This process's Zenoh peer: every fused batch of both UAVs and every structured alert."""
+
+    def __init__(self, swarm: str, connect: list[str]):
+        self.bus = Bus(ZenohSettings(mode="peer", connect=tuple(connect), multicast_scouting=False)).open()
+        self.rx = self.bus.subscribe(f"{keys.swarm_prefix(swarm)}/uav/*/tracks/fused", capacity=200_000)
+        self.rx_alerts = self.bus.subscribe(keys.alerts_key(swarm))
+        self.fused: dict[int, list] = {1: [], 2: []}
+        self.alerts: list = []
+        self.refused = 0
+
+    def pump(self, wait_s: float = 0.0) -> None:
+        if wait_s > 0:
+            self.bus.wait(wait_s)
+        for s in self.rx.drain():
+            try:
+                b = wire.decode(s.payload, expect=wire.TrackBatch)
+            except wire.WireError:
+                self.refused += 1
+                continue
+            self.fused.setdefault(b.uav_id, []).append(b)
+        for s in self.rx_alerts.drain():
+            try:
+                self.alerts.append(wire.decode_alert(s.payload))
+            except wire.WireError:
+                self.refused += 1
+
+    def close(self) -> None:
+        self.pump()
+        self.bus.close()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m sitl.demo", description=__doc__.split("\n")[0])
+    ap.add_argument("--duration", type=float, default=200.0, metavar="S", help="sim seconds (default 200)")
+    ap.add_argument("--speedup", type=float, default=4.0, help="sim clock speed-up (default 4)")
+    ap.add_argument("--vehicles", type=int, default=12, help="ordinary town vehicles (default 12)")
+    ap.add_argument("--weaver-start", type=float, default=20.0, metavar="S",
+                    help="traffic time the weaving vehicle appears (default 20; it weaves 31-55 s later)")
+    ap.add_argument("--seed", type=int, default=1, help="seed of the traffic and the sensors (default 1)")
+    ap.add_argument("--ready-timeout", type=float, default=60.0, metavar="S",
+                    help="wall seconds each process has to print READY (default 60)")
+    ap.add_argument("--keep", metavar="DIR",
+                    help="keep configs, record and logs in DIR (default: a temp dir, removed)")
+
+    return ap
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    for name in ("duration", "speedup", "ready_timeout"):
+        v = getattr(args, name)
+        if not v > 0:
+            raise ValueError(f"--{name.replace('_', '-')}={v!r}: must be > 0")
+    if args.vehicles < 0:
+        raise ValueError(f"--vehicles={args.vehicles!r}: must be >= 0")
+    if args.weaver_start < 0:
+        raise ValueError(f"--weaver-start={args.weaver_start!r}: must be >= 0")
+
+
+class Demo:
+    """One run (module doc); :meth:`run` returns the exit code."""
+
+    def __init__(self, args: argparse.Namespace, work: Path):
+        self.args = args
+        self.work = work
+        self.swarm = "demo"
+        self.stop = threading.Event()
+        self.interrupted = False
+        self.console_alerts: list[tuple[str, str, str]] = []  # (level, track label, behaviour)
+        self._lock = threading.Lock()
+        self.children = Children(self._on_line)
+        self.failures: list[str] = []
+
+    def _on_line(self, name: str, line: str, wall_s: float) -> None:
+        if name == "console":
+            m = re.search(ALERT_RX, line)
+            if m:
+                with self._lock:
+                    self.console_alerts.append((m["level"], m["track"], m["behaviour"]))
+                print(f"ALERT {line}", flush=True)
+            elif line.startswith("console: heard"):
+                _say(line)
+
+    def _start(self, name: str, args: list[str], ready: str) -> Child:
+        c = self.children.start(name, args)
+        _say(f"starting {name} (pid {c.pid}) ...")
+        m = c.wait_line(ready, self.args.ready_timeout, abort=self.stop)
+        _say(f"{name} ready: {m.group(0)[:110]}")
+        return c
+
+    def run(self) -> int:
+        a, w = self.args, self.work
+        t_wall0 = time.monotonic()
+        n = write_traffic(w / "traffic.csv", a.seed, a.vehicles, a.duration + 10.0, a.weaver_start)
+        _say(f"traffic: town of {a.vehicles} ordinary vehicles + '{WEAVER_ID}' (from t={a.weaver_start:g} s) "
+             f"+ the paper's route vehicle '{PAPER_VEHICLE_ID}': {n} vehicles; work dir {w}")
+        udp_base, tcp_base = free_udp_base(2), free_tcp_base(2)
+        zp = [free_tcp_port() for _ in range(4)]  # payload1, payload2, sitl, ground link
+        eps = [f"tcp/127.0.0.1:{p}" for p in zp]
+        console_port = free_udp_base(1)
+        listener = None
+        try:
+            self._start("console", [script("groundwatch-groundlink"), "console", "--plain",
+                                    "--mavlink", f"udpin:127.0.0.1:{console_port}"], r"console: listening on")
+            for i in (1, 2):
+                cfg = w / f"payload{i}.toml"
+                cfg.write_text(_payload_toml(i, self.swarm, udp_base + 10 * (i - 1), eps[i - 1], eps[: i - 1],
+                                             w / f"state{i}"))
+                self._start(f"payload{i}", [script("groundwatch-payload"), "--config", str(cfg)],
+                            r"READY uav=\d+")
+            gl_cfg = w / "groundlink.toml"
+            db = w / "record.db"
+            gl_cfg.write_text(_groundlink_toml(self.swarm, eps[3], eps[:2], console_port, tcp_base, db))
+            self._start("groundlink", [script("groundwatch-groundlink"), "run", "--config", str(gl_cfg)],
+                        r"READY swarm=\S+")
+            listener = Listener(self.swarm, [eps[0], eps[1], eps[3]])
+            record = w / "sitl"
+            sitl = self._start("sitl", [
+                script("groundwatch-sitl"), "run", "--traffic", str(w / "traffic.csv"),
+                "--orbit-centre", f"{ORBIT_CENTRE_XY_M[0]},{ORBIT_CENTRE_XY_M[1]}", "--uavs", "2",
+                "--speedup", str(a.speedup), "--duration", str(a.duration), "--seed", str(a.seed),
+                "--base-port", str(tcp_base), "--udp-base-port", str(udp_base), "--swarm", self.swarm,
+                "--zenoh-listen", eps[2], "--zenoh-connect", eps[0], "--zenoh-connect", eps[1],
+                "--record", str(record)], r"^READY uavs=2")
+            _say(f"pids {json.dumps(self.children.pids(), sort_keys=True)}")
+            _say(f"running {a.duration:g} sim s at x{a.speedup:g} (~{a.duration / a.speedup:.0f} s wall) ...")
+            deadline = time.monotonic() + a.duration / a.speedup + 120.0
+            last_progress = time.monotonic()
+            while not self.stop.is_set():
+                listener.pump(0.2)
+                failed = [c for c in self.children.failed() if c is not sitl]
+                if failed:
+                    for c in failed:
+                        code = c.popen.returncode
+                        self.failures.append(f"{c.name} exited ({code}) during the run:\n{c.tail()}")
+                    break
+                if not sitl.running():
+                    break
+                if time.monotonic() > deadline:
+                    self.failures.append("sitl did not end in time")
+                    break
+                if time.monotonic() - last_progress >= 10.0:
+                    last_progress = time.monotonic()
+                    b = listener.fused.get(1) or []
+                    _say(f"... fused batches {sum(len(v) for v in listener.fused.values())}, tracks now "
+                         f"{len(b[-1].track_id) if b else 0}, alerts {len(self.console_alerts)}")
+            if not self.stop.is_set() and not self.failures:
+                code = sitl.stop(30.0)
+                if code != 0:
+                    self.failures.append(f"sitl exited {code}:\n{sitl.tail()}")
+                drain_end = time.monotonic() + DRAIN_S
+                while time.monotonic() < drain_end and not self.stop.is_set():
+                    listener.pump(0.2)
+            for c in reversed(self.children.children):
+                if c.running() or not c.stopping:
+                    was_running = c.running()
+                    code = c.stop()
+                    if self.failures or self.stop.is_set():
+                        continue
+                    if not was_running or code != 0:
+                        self.failures.append(f"{c.name} exit code {code}:\n{c.tail()}")
+            listener.close()
+            try:
+                self._summary(listener, record, db, time.monotonic() - t_wall0)
+            except (OSError, ValueError, KeyError) as exc:
+                self.failures.append(f"no summary: {exc!r}")
+        except ChildError as exc:
+            self.failures.append(str(exc))
+        finally:
+            codes = self.children.close()
+            if listener is not None:
+                listener.close()
+        _say(f"stopped {json.dumps(codes, sort_keys=True)}")
+        if self.failures:
+            for f in self.failures:
+                print(f"demo: FAILED: {f}", file=sys.stderr, flush=True)
+            _say("FAILED (a component failed)")
+            return 1
+        if self.interrupted:
+            _say("interrupted")
+            return 130
+        return 0
+
+    def _summary(self, listener: Listener, record: Path, db: Path, wall_s: float) -> None:
+        meta = json.loads((record / "meta.json").read_text())
+        offset = meta["uavs"][0]["clock_offset_s"]
+        traffic = read_truth_csv(record / "truth.csv")
+        print("=" * 78, flush=True)
+        print(f"SUMMARY (wall {wall_s:.0f} s, sim {self.args.duration:g} s at x{self.args.speedup:g})")
+        scores = {u: score_fused(listener.fused.get(u, []), traffic, offset, SETTLE_S) for u in (1, 2)}
+        ids = scores[1].track_ids | scores[2].track_ids
+        paired_ids = {t for sc in scores.values() for c in sc.pairs.values() for t in c}
+        print(f"tracks: {len(ids)} fused track ids seen for {len(traffic)} vehicles (uav1 "
+              f"{len(scores[1].track_ids)}, uav2 {len(scores[2].track_ids)}); {len(paired_ids)} of them "
+              f"paired with a vehicle after t={SETTLE_S:g} s")
+        for u, sc in scores.items():
+            mx, my = sc.mean_abs_xy()
+            present = sc.paired + sc.missed
+            print(f"fused error uav{u} (t >= {SETTLE_S:g} s, {sc.scans} batches): mean |dx| {mx:.2f} m, "
+                  f"|dy| {my:.2f} m, RMS {sc.rms_m():.2f} m; paired {sc.paired}/{present} vehicle-scans, "
+                  f"tracks matching no vehicle {sc.unpaired}")
+        by = Counter((lv, beh) for lv, _, beh in self.console_alerts)
+        recorded = _record_alert_count(db)
+        uav_heard = [_statustext_alerts(record / f"statustext_uav{u}.jsonl") for u in (1, 2)]
+        print(f"alerts: {len(self.console_alerts)} at the console, {len(listener.alerts)} on Zenoh, "
+              f"{recorded} in the SQLite record, STATUSTEXT alerts logged by the emulated autopilots "
+              f"uav1/uav2 {uav_heard[0]}/{uav_heard[1]}")
+        for (lv, beh), k in sorted(by.items()):
+            print(f"  {lv:<10} {beh:<18} {k}")
+        vehicle_of = {}
+        for sc in scores.values():
+            vehicle_of.update(sc.vehicle_of())
+        label_vehicle = {track_label(t): v for t, v in vehicle_of.items()}
+        on_vehicle = Counter(label_vehicle.get(tr, "no vehicle") for _, tr, _ in self.console_alerts)
+        if on_vehicle:
+            print("  by vehicle (the fused track's truth): "
+                  + ", ".join(f"{v} {k}" for v, k in sorted(on_vehicle.items())))
+        weaver_tracks = sorted(track_label(t) for t, v in vehicle_of.items() if v == WEAVER_ID)
+        weaving = [x for x in self.console_alerts if x[1] in weaver_tracks and x[2] == "weaving"]
+        other = [x for x in self.console_alerts if x[1] in weaver_tracks and x[2] != "weaving"]
+        t_weave = self.args.weaver_start + 55.0
+        if not weaver_tracks:
+            verdict = "NO (no fused track of it)"
+        elif weaving:
+            verdict = f"YES: {weaving[0][0]} weaving alert on track {weaving[0][1]}"
+        else:
+            others = ", ".join(sorted({b for *_, b in other}))
+            verdict = (f"NO: its track(s) {', '.join(weaver_tracks)} raised no weaving alert"
+                       + (f" (other alerts on it: {others})" if other else "")
+                       + ("" if self.args.duration >= t_weave else
+                          f"; the run ended before its weave did (t={t_weave:g} s)"))
+        print(f"weaving vehicle caught: {verdict}")
+        print("=" * 78, flush=True)
+
+
+def _record_alert_count(db: Path) -> int:
+    import sqlite3
+
+    if not db.exists():
+        return 0
+    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+    try:
+        return int(con.execute("SELECT COUNT(*) FROM alerts").fetchone()[0])
+    except sqlite3.Error:
+        return -1
+    finally:
+        con.close()
+
+
+def _statustext_alerts(path: Path) -> int:
+    if not path.exists():
+        return 0
+    n = 0
+    for line in path.read_text().splitlines():
+        try:
+            n += json.loads(line).get("text", "").startswith("GW ")
+        except json.JSONDecodeError:
+            continue
+    return n
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        _check_args(args)
+    except ValueError as exc:
+        print(f"demo: {exc}", file=sys.stderr)
+        return 2
+    work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="groundwatch-demo-"))
+    work.mkdir(parents=True, exist_ok=True)
+    demo = Demo(args, work)
+
+    def on_signal(signum, frame) -> None:
+        demo.interrupted = True
+        demo.stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return demo.run()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        if not args.keep:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
