@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m bench.table1 --seeds 20
+	$(PY) -m sitl.demo
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
