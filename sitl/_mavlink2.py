@@ -1,24 +1,12 @@
-"""MAVLink 2 for the emulator: set ``MAVLINK20=1`` before pymavlink is imported (AUTOPILOTS.md).
+"""MAVLink 2 for the sitl: pymavlink in MAVLink 2 mode, from the one place that sets it up.
 
-pymavlink speaks MAVLink 1 unless ``MAVLINK20`` is in the environment when ``mavutil`` is first
-imported, and message ids above 255 (the gimbal messages) only exist in MAVLink 2. Import this
-module before anything that imports pymavlink; if ``mavutil`` was already imported in MAVLink 1
-mode, its dialect is reloaded here in MAVLink 2. ``mavlink`` is pymavlink's ardupilotmega v2.0
-dialect (a superset of common.xml), used to encode and decode every frame the emulator handles.
+See ``payload/_mavlink2.py``: it sets ``MAVLINK20=1`` before pymavlink is imported (AUTOPILOTS.md)
+and repairs a ``mavutil`` already imported in MAVLink 1 mode. Import this module before anything
+that imports pymavlink.
 """
 
 from __future__ import annotations
 
-import os
-import sys
+from payload._mavlink2 import mavlink, mavutil
 
-os.environ["MAVLINK20"] = "1"
-
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
-
-if "pymavlink.mavutil" in sys.modules:  # imported before us, maybe in MAVLink 1 mode
-    _mavutil = sys.modules["pymavlink.mavutil"]
-    if not _mavutil.mavlink20():
-        _mavutil.set_dialect(os.environ.get("MAVLINK_DIALECT", "ardupilotmega"))
-
-__all__ = ["mavlink"]
+__all__ = ["mavlink", "mavutil"]
