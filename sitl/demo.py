@@ -47,7 +47,7 @@ from sitl.demo_score import score_fused, track_label
 from sitl.traffic.scenarios import ORBIT_CENTRE_XY_M, PAPER_VEHICLE_ID, WEAVER_ID, paper_route, town
 from sitl.traffic.truth import read_truth_csv, write_truth_csv
 
-__all__ = ["build_parser", "main", "write_traffic"]
+__all__ = ["Listener", "build_parser", "groundlink_toml", "main", "payload_toml", "write_traffic"]
 
 SETTLE_S = 20.0  # traffic seconds before the fused error is scored (initiation, confirmation, fusion)
 DRAIN_S = 3.0  # wall seconds after the emulator ends for the last alerts to arrive
@@ -68,7 +68,7 @@ def write_traffic(path: Path, seed: int, vehicles: int, duration_s: float, weave
     return len(traffic)
 
 
-def _payload_toml(uav: int, swarm: str, udp_port: int, listen: str, connect: list[str], state: Path) -> str:
+def payload_toml(uav: int, swarm: str, udp_port: int, listen: str, connect: list[str], state: Path) -> str:
     # sped-up runs multiply wall-clock jitter: the same slack as tests/integration/procs.SPEEDUP_SLACK
     return f"""
 [uav]
@@ -94,7 +94,7 @@ state_directory = "{state}"
 """
 
 
-def _groundlink_toml(swarm: str, listen: str, connect: list[str], console_port: int, tcp_base: int,
+def groundlink_toml(swarm: str, listen: str, connect: list[str], console_port: int, tcp_base: int,
                      db: Path) -> str:
     return f"""
 [swarm]
@@ -151,8 +151,9 @@ class Listener:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m sitl.demo", description=__doc__.split("\n")[0])
-    ap.add_argument("--duration", type=float, default=200.0, metavar="S", help="sim seconds (default 200)")
-    ap.add_argument("--speedup", type=float, default=4.0, help="sim clock speed-up (default 4)")
+    ap.add_argument("--duration", type=float, default=300.0, metavar="S",
+                    help="sim seconds (default 300: the paper's route)")
+    ap.add_argument("--speedup", type=float, default=5.0, help="sim clock speed-up (default 5)")
     ap.add_argument("--vehicles", type=int, default=12, help="ordinary town vehicles (default 12)")
     ap.add_argument("--weaver-start", type=float, default=20.0, metavar="S",
                     help="traffic time the weaving vehicle appears (default 20; it weaves 31-55 s later)")
@@ -223,13 +224,13 @@ class Demo:
                                     "--mavlink", f"udpin:127.0.0.1:{console_port}"], r"console: listening on")
             for i in (1, 2):
                 cfg = w / f"payload{i}.toml"
-                cfg.write_text(_payload_toml(i, self.swarm, udp_base + 10 * (i - 1), eps[i - 1], eps[: i - 1],
+                cfg.write_text(payload_toml(i, self.swarm, udp_base + 10 * (i - 1), eps[i - 1], eps[: i - 1],
                                              w / f"state{i}"))
                 self._start(f"payload{i}", [script("groundwatch-payload"), "--config", str(cfg)],
                             r"READY uav=\d+")
             gl_cfg = w / "groundlink.toml"
             db = w / "record.db"
-            gl_cfg.write_text(_groundlink_toml(self.swarm, eps[3], eps[:2], console_port, tcp_base, db))
+            gl_cfg.write_text(groundlink_toml(self.swarm, eps[3], eps[:2], console_port, tcp_base, db))
             self._start("groundlink", [script("groundwatch-groundlink"), "run", "--config", str(gl_cfg)],
                         r"READY swarm=\S+")
             listener = Listener(self.swarm, [eps[0], eps[1], eps[3]])
@@ -284,7 +285,8 @@ class Demo:
             except (OSError, ValueError, KeyError) as exc:
                 self.failures.append(f"no summary: {exc!r}")
         except ChildError as exc:
-            self.failures.append(str(exc))
+            if not self.interrupted:
+                self.failures.append(str(exc))
         finally:
             codes = self.children.close()
             if listener is not None:
@@ -305,7 +307,8 @@ class Demo:
         offset = meta["uavs"][0]["clock_offset_s"]
         traffic = read_truth_csv(record / "truth.csv")
         print("=" * 78, flush=True)
-        print(f"SUMMARY (wall {wall_s:.0f} s, sim {self.args.duration:g} s at x{self.args.speedup:g})")
+        cut = " -- INTERRUPTED, figures so far" if self.interrupted else ""
+        print(f"SUMMARY (wall {wall_s:.0f} s, sim {self.args.duration:g} s at x{self.args.speedup:g}{cut})")
         scores = {u: score_fused(listener.fused.get(u, []), traffic, offset, SETTLE_S) for u in (1, 2)}
         ids = scores[1].track_ids | scores[2].track_ids
         paired_ids = {t for sc in scores.values() for c in sc.pairs.values() for t in c}
