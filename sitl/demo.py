@@ -351,6 +351,10 @@ class Demo:
                        + (f" (other alerts on it: {others})" if other else "")
                        + ("" if self.args.duration >= t_weave else
                           f"; the run ended before its weave did (t={t_weave:g} s)"))
+        scans = "; ".join(
+            f"uav{u} " + ", ".join(f"{track_label(t)} x{n}" for t, n in sc.pairs[WEAVER_ID].most_common())
+            for u, sc in scores.items() if sc.pairs.get(WEAVER_ID))
+        print(f"weaving vehicle's fused tracks (scans paired): {scans or 'none'}")
         print(f"weaving vehicle caught: {verdict}")
         print("=" * 78, flush=True)
 
