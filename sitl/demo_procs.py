@@ -89,6 +89,8 @@ class Child:
         for k in ("NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID", "JOURNAL_STREAM"):
             env.pop(k, None)
         env["PYTHONUNBUFFERED"] = "1"
+        # the children run this checkout's code, as this process does (not whatever the venv points at)
+        env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [env.get("PYTHONPATH")])])
         self.popen = subprocess.Popen(
             args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True,
             bufsize=1, env=env, cwd=REPO, start_new_session=True,
