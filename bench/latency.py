@@ -22,8 +22,13 @@ the ground link's fixed-lag smoothing and decision lag (sim time, so divided by 
 every-N-samples recognition, and the STATUSTEXT to the console. The sim-time parts shrink with the
 speed-up. The table splits each latency: "waited msg s", the message time from t* to the newest
 detection published before the alert arrived (what the ground link's lags and cadence make the chain
-wait for, in sim seconds), and "after last det ms", the wall time from that detection's publication to
-the arrival (processing and transport, an upper bound of it: the deciding detection may be older).
+wait for, in sim seconds -- and any backlog of a process that does not keep up with the speed-up), and
+"after last det ms", the wall time from that detection's publication to the arrival.
+
+Measured (2 cores, shared): at x1, 12 cars x 2 U-turns: p50 ~12.6 s, p99 ~14.6 s, almost all of it the
+ground link's decision lag (the default profile's 16 samples + smoother_lag_samples 4 = 10 s) and its
+every_samples = 4 cadence; ~40 ms after the last detection. At x5 the message-time part shrinks 5x,
+but the ground link falls behind on later U-turns (waited up to ~26 message s).
 
 Each alert is matched to the U-turn of its vehicle (its fused track paired with the truth,
 sitl.demo_score) whose t* is nearest the alert's own message time; alerts matching none (further
