@@ -46,7 +46,7 @@ import time
 import tomllib
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -58,7 +58,7 @@ from groundlink.adapters.zenoh_in import FusedTracksIn, decode_fused
 from groundlink.alerting import Alerter
 from groundlink.alerts import LEVEL_RANK, RaisedBehaviour, RepeatFilter
 from groundlink.chain import Alert as ChainAlert
-from groundlink.chain import LiveConfig, LiveTrack, live_flush, live_step, recognise_track, smooth_estimates
+from groundlink.chain import Decided, LiveConfig, LiveTrack, live_flush, live_step
 from groundlink.config import Config, ConfigError, load_config
 from groundlink.record import Record
 from payload import keys, wire
@@ -102,6 +102,13 @@ class _Track:
     last_t_s: float
     seen_by: int  # the UAV that published its newest estimate
     since_modes: int = 0  # estimates since its modes were last recorded
+    modes_t: list[np.ndarray] = field(default_factory=list)  # decided samples not yet recorded ...
+    modes_m: list[np.ndarray] = field(default_factory=list)  # ... and their modes
+
+    def add_decided(self, decided: Decided) -> None:
+        if len(decided):
+            self.modes_t.append(decided.t_s)
+            self.modes_m.append(decided.modes)
 
 
 def _summary(c: Counter[str]) -> str:
@@ -311,11 +318,13 @@ class GroundLinkApp:
             c.estimates += 1
             tr.last_t_s, tr.seen_by = t, batch.uav_id
             try:
-                tr.live, alerts = live_step(tr.live, t, batch.state[j], batch.covariance[j], self.live_config)
+                tr.live, alerts, decided = live_step(tr.live, t, batch.state[j], batch.covariance[j],
+                                                     self.live_config)
             except ValueError as exc:
                 self._error("chain", exc)
                 continue
             kept.append(j)
+            tr.add_decided(decided)
             for a in alerts:
                 self._raise(tid, a, tr.seen_by)
             tr.since_modes += 1
@@ -360,7 +369,8 @@ class GroundLinkApp:
         for tid in stale:
             tr = self.tracks.pop(tid)
             try:
-                tr.live, alerts = live_flush(tr.live, self.live_config)
+                tr.live, alerts, decided = live_flush(tr.live, self.live_config)
+                tr.add_decided(decided)
             except ValueError as exc:
                 self._error("chain", exc)
                 alerts = []
@@ -378,20 +388,20 @@ class GroundLinkApp:
         return stale
 
     def _record_modes(self, track_id: int, tr: _Track, final: bool) -> None:
-        """The modes of a track's decided samples (all of them when ``final``) into the record's mode
-        timeline: recognition of the kept history, once per half a history (and at the end), so that
-        every sample is covered at a small fraction of the chain's cost (recognition runs every
-        ``recognition.every_samples``)."""
+        """The modes of a track's decided samples, as the chain decided them (live_step / live_flush
+        return them), into the record's mode timeline once per half a history of estimates (and at the
+        end): a few record transactions per track, no recognition of its own."""
         tr.since_modes = 0
-        live = tr.live
-        if self.record is None or live.t_s.size == 0:
+        if not tr.modes_t:
             return
-        cfg = self.live_config
+        t = np.concatenate(tr.modes_t)
+        m = np.concatenate(tr.modes_m)
+        tr.modes_t, tr.modes_m = [], []
+        if self.record is None:
+            return
         try:
-            sm = smooth_estimates(live.t_s, live.x_f, live.P_f, cfg.alpha, cfg.sigma_m)
-            modes = recognise_track(sm, cfg.profile, cfg.behaviours).modes
-            sel = (modes >= 0) & (sm.t_s <= (np.inf if final else live.decided_t_s))
-            self.record.add_modes(track_id, sm.t_s[sel], modes[sel].astype(np.int64))
+            sel = m >= 0
+            self.record.add_modes(track_id, t[sel], m[sel].astype(np.int64))
         except Exception as exc:  # noqa: BLE001 -- the mode timeline is not worth stopping the alerts for
             self._error("record_modes", exc)
 

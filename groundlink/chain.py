@@ -43,14 +43,16 @@ rule's evidence.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from groundlink.behaviours import LEVELS, Library, Raised, load_library
-from groundlink.maths.modes import decision_lag_samples
+from groundlink.behaviours import LEVELS, Kinematics, Library, Raised, evaluate, load_library, rule_masks
+from groundlink.maths.matching import mode_string
+from groundlink.maths.modes import classify, decision_lag_samples
 from groundlink.maths.smoothing import fixed_lag_smooth, rts_smooth
 from groundlink.profile import Profile, load_profile
 from groundlink.recognition import Recognition, recognise
@@ -487,17 +489,78 @@ def track_alerts(
 
 
 # ------------------------------------------------------------------------------ live (incremental)
+#
+# The live chain decides each sample once, from data that no later estimate changes, so that its cost
+# per estimate is bounded (independent of the track's age) and its results are those of the offline
+# chain run on the whole track:
+#
+# - smoothing at a fixed lag S (``smoother_lag_samples``): the estimate of sample j given the fused
+#   estimates up to j + S (groundlink.maths.smoothing.fixed_lag_smooth, "exactly RTS on j .. j + S"),
+#   final once sample j + S has arrived; the offline equivalent is ``smooth_estimates(..., lag=S)``;
+# - the mode of sample j once D = decision_lag_samples(profile) later smoothed samples exist, by the
+#   classifier run over the trailing :func:`classifier_span_samples` smoothed samples (plus the D);
+#   decided modes are kept, never recomputed;
+# - the behaviours of sample j from the kept modes and smoothed kinematics of the rule's own window
+#   (``rule.window`` samples ending at j), each rule evaluated over its window only. The one feature
+#   not bounded by its window, ``stop_duration_s``, is carried: the kept stop duration of the window's
+#   first sample enters through one virtual sample before it (outside every rule window).
+#
+# Exactness (tests/groundlink/test_chain.py compares with the offline chain on long tracks, both
+# profiles): the live modes, behaviours and alerts equal recognise() of the whole fixed-lag smoothed
+# track at every sample, with two documented limits: (1) sums over a window (path length, heading
+# change, speed mean) are differences of cumulative sums, started at the kept history's first sample
+# live and at the track's first sample offline, so evidence values agree to ~1e-9, not bit for bit;
+# (2) a lane-change run (groundlink.maths.modes.lane_change_runs) longer than one lateral window would
+# be cut at the classifier's span (a lane change lasts 2-6 s, the window is 16 s).
+
+
+def classifier_span_samples(profile: Profile) -> int:
+    """Earlier smoothed samples the mode of a sample may depend on (groundlink.maths.modes).
+
+    ``paper``: the cubic fit's window of N = ``window.samples`` ends at the sample (N - 1 before it).
+    ``significance``: the trailing stop, forward, turn (and cubic-fit) windows; the lateral detector's
+    window, centred on the sample (``lane_change.window_samples // 2`` either side), whose gate also
+    looks for a turn (its trailing turn window) anywhere in that half; plus one lateral window for a
+    lane-change run reaching back from its strongest evidence.
+    """
+    p = profile
+    if p.method == "paper":
+        return p.window.samples - 1
+    half = p.lane_change.window_samples // 2
+    trailing = max(p.window.samples, p.stop.window_samples, p.forward.window_samples,
+                   p.turn.window_samples + half) - 1
+    return trailing + p.lane_change.window_samples
+
+
+def rule_span_samples(profile: Profile, library: Library) -> int:
+    """Samples (ending at a sample) whose modes and kinematics the behaviours at that sample use: the
+    longest rule window (every rule's conditions and features look back over ``rule.window``;
+    groundlink.behaviours.evaluate), at least the profile's symbol window N (``symbols.window_samples``)."""
+    return max([profile.symbols.window_samples, *(r.window for r in library.rules)])
+
+
+def required_history_samples(profile: Profile, library: Library) -> int:
+    """Smoothed samples a live track needs to decide its newest decidable sample exactly.
+
+    ``max(rule span - 1, classifier span) + 1 + decision lag``: the decided samples' modes over the
+    longest rule window before it (:func:`rule_span_samples`), the smoothed samples its own mode depends
+    on before it (:func:`classifier_span_samples`) and after it
+    (:func:`groundlink.maths.modes.decision_lag_samples`). Independent of the track's age.
+    """
+    back = max(rule_span_samples(profile, library) - 1, classifier_span_samples(profile))
+    return back + 1 + decision_lag_samples(profile)
 
 
 @dataclass(frozen=True)
 class LiveConfig:
-    """Settings of the incremental chain (:func:`live_step`).
+    """Settings of the incremental chain (:func:`live_step`; the section comment above).
 
-    ``history_samples``: fused estimates kept per track (0: derived, the longest rule window plus the
-    classifier's windows and decision lag); ``every_samples``: recognition reruns after this many new
-    estimates (it costs about the history's length each time); the decision lag of the profile
-    (:func:`groundlink.maths.modes.decision_lag_samples`) plus ``smoother_lag_samples`` holds back
-    the decision on the newest samples, which are decided once their later data have arrived.
+    ``every_samples``: the chain decides after this many new estimates (smoothing, modes and rules of the
+    samples decided then, a cost independent of the track's age); ``smoother_lag_samples``: the fixed lag
+    S of the smoothing; the decision lag of the profile
+    (:func:`groundlink.maths.modes.decision_lag_samples`) plus S holds back the newest samples;
+    ``history_samples``: 0 (derived: :func:`required_history_samples`) or at least that; smoothed
+    samples kept per track (the results do not depend on it).
     """
 
     profile: Profile
@@ -508,6 +571,17 @@ class LiveConfig:
     smoother_lag_samples: int = 4
     history_samples: int = 0
     min_absence_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name, lo in (("every_samples", 1), ("smoother_lag_samples", 0), ("history_samples", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo:
+                raise ValueError(f"{name}={v!r}: must be an integer >= {lo} (samples)")
+        need = required_history_samples(self.profile, self.behaviours)
+        if 0 < self.history_samples < need:
+            raise ValueError(f"history_samples={self.history_samples!r}: below the {need} samples the "
+                             f"profile {self.profile.name!r} and library {self.behaviours.name!r} need "
+                             "(0: derived)")
 
     @classmethod
     def load(cls, profile: Profile | str = "default", behaviours: Library | str = "default",
@@ -522,67 +596,263 @@ class LiveConfig:
         return decision_lag_samples(self.profile) + self.smoother_lag_samples
 
     @property
+    def keep_samples(self) -> int:
+        """Decided smoothed samples kept before the first undecided one (their modes too)."""
+        rules = rule_span_samples(self.profile, self.behaviours) - 1
+        back = max(rules, classifier_span_samples(self.profile))
+        return max(back, self.history_samples - 1 - decision_lag_samples(self.profile))
+
+    @property
     def history(self) -> int:
-        if self.history_samples > 0:
-            return self.history_samples
-        p = self.profile
-        classifier = max(p.window.samples, p.lane_change.window_samples, p.turn.window_samples,
-                         p.stop.window_samples, p.forward.window_samples)
-        rules = max((r.window for r in self.behaviours.rules), default=1)
-        return rules + classifier + self.hold_samples + self.every_samples + 1
+        """The most estimates a track holds (smoothed, undecided and not yet smoothed)."""
+        return self.keep_samples + self.hold_samples + self.every_samples
+
+
+@dataclass(frozen=True)
+class Decided:
+    """The samples a live run decided: ``t_s`` (n,) and their ``modes`` (n,) int8 (0-8; -1 where the
+    profile gives none, the paper method's first N - 1 samples)."""
+
+    t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    modes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int8))
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
 
 
 @dataclass(frozen=True)
 class LiveTrack:
-    """One track's incremental state: the last fused estimates (``t_s`` (j,), ``x_f`` (j, 6),
-    ``P_f`` (j, 6, 6)), the newest decided time, new estimates since the last run, the alert state."""
+    """One track's incremental state (read-only; :func:`live_step` returns a new one).
+
+    Attributes:
+        track_id: the track's id.
+        raw_t_s, raw_x_f, raw_cov: (r,), (r, 6), (r, 6, 6) fused estimates not yet smoothed at the lag.
+        t_s, x: (m,), (m, 6) the kept fixed-lag smoothed samples; P (p, 6, 6) the covariances of the
+            newest p of them (the classifier's span); stop_s (m,) their ``stop_duration_s``.
+        modes: (d,) int8, the modes of the first d kept samples (decided); the others are undecided.
+        first_index: the track index of kept sample 0.
+        decided_t_s: the newest decided sample's time; pending: estimates since the last run;
+        alerts: the alert state.
+    """
 
     track_id: str
+    raw_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    raw_x_f: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+    raw_cov: np.ndarray = field(default_factory=lambda: np.zeros((0, 6, 6)))
     t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    x_f: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
-    P_f: np.ndarray = field(default_factory=lambda: np.zeros((0, 6, 6)))
+    x: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+    P: np.ndarray = field(default_factory=lambda: np.zeros((0, 6, 6)))
+    stop_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    modes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int8))
+    first_index: int = 0
     decided_t_s: float = -math.inf
     pending: int = 0
     alerts: AlertState = field(default_factory=AlertState)
 
+    @property
+    def newest_t_s(self) -> float | None:
+        """The newest estimate's time (None before the first)."""
+        if self.raw_t_s.size:
+            return float(self.raw_t_s[-1])
+        return float(self.t_s[-1]) if self.t_s.size else None
+
 
 def live_step(
     track: LiveTrack, t_s: float, x_f: np.ndarray, P_f: np.ndarray, config: LiveConfig
-) -> tuple[LiveTrack, list[Alert]]:
-    """Add one fused estimate of a track; every ``config.every_samples`` estimates, smooth the kept
-    history (RTS: each sample given all data so far), recognise it and return the alerts of the samples
-    decided now (those older than ``config.hold_samples``). State in, state out."""
+) -> tuple[LiveTrack, list[Alert], Decided]:
+    """Add one fused estimate (``x_f`` (6,), ``P_f`` (6, 6)) of a track; every ``config.every_samples``
+    estimates, decide the samples that can be (section comment above): their alerts and their modes.
+    State in, state out."""
     x_new = np.asarray(x_f, dtype=float).reshape(1, 6)
     P_new = np.asarray(P_f, dtype=float).reshape(1, 6, 6)
-    if track.t_s.size and not float(t_s) > track.t_s[-1]:
-        raise ValueError(f"t_s={float(t_s)!r}: must be after the track's previous estimate at "
-                         f"{float(track.t_s[-1])!r}")
-    keep = config.history - 1
-    tr = replace(track, t_s=np.append(track.t_s[-keep:], float(t_s)),
-                 x_f=np.concatenate([track.x_f[-keep:], x_new]),
-                 P_f=np.concatenate([track.P_f[-keep:], P_new]),
-                 pending=track.pending + 1)
+    newest = track.newest_t_s
+    if not math.isfinite(float(t_s)):
+        raise ValueError(f"t_s={t_s!r}: must be finite (s)")
+    if newest is not None and not float(t_s) > newest:
+        raise ValueError(f"t_s={float(t_s)!r}: must be after the track's previous estimate at {newest!r}")
+    if not (np.isfinite(x_new).all() and np.isfinite(P_new).all()):
+        raise ValueError(f"x_f, P_f at t_s={float(t_s)!r}: must be finite")
+    tr = replace(track, raw_t_s=np.append(track.raw_t_s, float(t_s)),
+                 raw_x_f=np.concatenate([track.raw_x_f, x_new]),
+                 raw_cov=np.concatenate([track.raw_cov, P_new]), pending=track.pending + 1)
     if tr.pending < config.every_samples:
-        return tr, []
+        return tr, [], Decided()
     return _live_run(tr, config, final=False)
 
 
-def live_flush(track: LiveTrack, config: LiveConfig) -> tuple[LiveTrack, list[Alert]]:
+def live_flush(track: LiveTrack, config: LiveConfig) -> tuple[LiveTrack, list[Alert], Decided]:
     """At the end of a track (deleted, or the end of a record): decide every sample left."""
-    if track.t_s.size == 0:
-        return track, []
+    if track.raw_t_s.size == 0 and track.modes.size == track.t_s.size:
+        return track, [], Decided()
     return _live_run(track, config, final=True)
 
 
-def _live_run(tr: LiveTrack, config: LiveConfig, final: bool) -> tuple[LiveTrack, list[Alert]]:
-    sm = smooth_estimates(tr.t_s, tr.x_f, tr.P_f, config.alpha, config.sigma_m)
-    rec = recognise_track(sm, config.profile, config.behaviours)
-    K = len(sm)
-    last = K - 1 if final else K - 1 - config.hold_samples
-    first = int(np.searchsorted(sm.t_s, tr.decided_t_s, side="right"))
-    if last < first:
-        return replace(tr, pending=0), []
-    sl = slice(first, last + 1)
-    alerts, st = extract_alerts(tr.track_id, sm.t_s[sl], sm.xy[sl], rec.raised[sl], tr.alerts,
+@functools.lru_cache(maxsize=64)
+def _singer_fq(dt: float, alpha: float, sigma_m: float) -> tuple[np.ndarray, np.ndarray]:
+    F, Q = singer_transition(dt, alpha), singer_process_noise(dt, alpha, sigma_m)
+    F.setflags(write=False)
+    Q.setflags(write=False)
+    return F, Q
+
+
+def _live_transitions(t_s: np.ndarray, alpha: float, sigma_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_transitions` (the same rounding of the intervals, the same F and Q), with F, Q cached."""
+    K = t_s.shape[0]
+    F = np.empty((K, 6, 6))
+    Q = np.empty((K, 6, 6))
+    F[0], Q[0] = np.eye(6), 0.0
+    dt = np.round(np.diff(t_s), 6)
+    for d in np.unique(dt):
+        sel = np.flatnonzero(dt == d) + 1
+        F[sel], Q[sel] = _singer_fq(float(d), float(alpha), float(sigma_m))
+    return F, Q
+
+
+def _uses_stop_duration(rule) -> bool:
+    return any(c.kind == "feature" and c.feature == "stop_duration_s" for c in rule.when)
+
+
+def _smooth_final(tr: LiveTrack, config: LiveConfig, final: bool) -> LiveTrack:
+    """Move the raw estimates whose fixed-lag estimate is final into the kept smoothed samples."""
+    S = config.smoother_lag_samples
+    r = tr.raw_t_s.size
+    n = r if final else max(r - S, 0)
+    if n == 0:
+        return tr
+    F, Q = _live_transitions(tr.raw_t_s, config.alpha, config.sigma_m)
+    xs, Ps = fixed_lag_smooth(tr.raw_x_f, tr.raw_cov, F, Q, S)  # = smooth_estimates(..., lag=S)
+    t_new, x_new = tr.raw_t_s[:n], xs[:n]
+    speed = np.hypot(x_new[:, 1], x_new[:, 4])  # groundlink.behaviours.features: stop_duration_s
+    stopped = speed < config.behaviours.features.stop_speed_mps
+    stop_new = np.zeros(n)
+    if tr.t_s.size:
+        prev_t, prev_stop = float(tr.t_s[-1]), float(tr.stop_s[-1])
+        prev_stopped = bool(np.hypot(tr.x[-1, 1], tr.x[-1, 4]) < config.behaviours.features.stop_speed_mps)
+    else:
+        prev_t, prev_stop, prev_stopped = math.nan, 0.0, False
+    for j in range(n):
+        tj = float(t_new[j])
+        stop_new[j] = prev_stop + (tj - prev_t) if (stopped[j] and prev_stopped) else 0.0
+        prev_t, prev_stop, prev_stopped = tj, stop_new[j], bool(stopped[j])
+    return replace(tr, raw_t_s=tr.raw_t_s[n:], raw_x_f=tr.raw_x_f[n:], raw_cov=tr.raw_cov[n:],
+                   t_s=np.concatenate([tr.t_s, t_new]), x=np.concatenate([tr.x, x_new]),
+                   P=np.concatenate([tr.P, Ps[:n]]), stop_s=np.concatenate([tr.stop_s, stop_new]))
+
+
+_POINTWISE = ("closest_return_m",)  # features costing (K, window) in features.compute: taken where decided
+
+
+def _closest_return_at(xy: np.ndarray, idx: np.ndarray, window: int, return_path_m: float) -> np.ndarray:
+    """groundlink.behaviours.features' ``closest_return_m`` (the same definition and arithmetic) at the
+    samples ``idx`` (n,) of ``xy`` (K, 2) only: (n,)."""
+    step = np.concatenate([[0.0], np.hypot(*np.diff(xy, axis=0).T)])
+    path = np.cumsum(step)
+    kk = np.asarray(idx)
+    j = kk[:, None] - np.arange(window)[None, :]
+    valid = j >= 0
+    jc = np.where(valid, j, 0)
+    far = valid & (path[kk][:, None] - path[jc] >= return_path_m)
+    d = np.hypot(xy[jc, 0] - xy[kk, 0][:, None], xy[jc, 1] - xy[kk, 1][:, None])
+    return np.where(far, d, np.inf).min(axis=1)
+
+
+def _evidence(v) -> float | int | None:
+    """An evidence value as groundlink.behaviours.evaluate writes it (None, int, or 3 decimals)."""
+    f = float(v)
+    if not np.isfinite(f):
+        return None
+    return int(f) if f.is_integer() else round(f, 3)
+
+
+def _rule_at(lib: Library, rule, modes: np.ndarray, kin: Kinematics, idx: np.ndarray) -> list[list[Raised]]:
+    """groundlink.behaviours.evaluate of one rule at the samples ``idx`` (n,) of a window (K,)."""
+    if not any(c.kind == "feature" and c.feature in _POINTWISE for c in rule.when):
+        raised = evaluate(replace(lib, rules=(rule,)), modes, kin)
+        return [raised[i] for i in idx]
+    text = mode_string(modes)
+    holds = np.ones(idx.size, dtype=bool)
+    values: dict[str, np.ndarray] = {}
+    for cond in rule.when:
+        if cond.kind == "feature" and cond.feature in _POINTWISE:
+            v = _closest_return_at(np.asarray(kin.xy, float), idx, rule.window, lib.features.return_path_m)
+            ok = np.ones(idx.size, dtype=bool)
+            if cond.min is not None:
+                ok &= v >= cond.min
+            if cond.max is not None:
+                ok &= v <= cond.max
+        else:
+            ok_all, vals = rule_masks(lib, replace(rule, when=(cond,)), text, kin)
+            ok, v = ok_all[idx], next(iter(vals.values()))[idx]
+        holds &= ok
+        label = cond.label
+        while label in values:
+            label += "'"
+        values[label] = v
+    return [[Raised(rule.name, rule.level, {lb: _evidence(v[i]) for lb, v in values.items()})]
+            if holds[i] else [] for i in range(idx.size)]
+
+
+def _rule_raised(
+    tr: LiveTrack, modes: np.ndarray, d: int, last: int, config: LiveConfig, final: bool
+) -> list[list[Raised]]:
+    """The behaviours raised at kept samples d .. last, each rule over its own window only."""
+    lib = config.behaviours
+    n = last - d + 1
+    out: list[list[Raised]] = [[] for _ in range(n)]
+    seen = tr.first_index + tr.t_s.size + tr.raw_t_s.size  # samples of the track so far
+    for rule in lib.rules:
+        s0 = max(0, d - rule.window + 1)
+        t, x, m = tr.t_s[s0 : last + 1], tr.x[s0 : last + 1], modes[s0 : last + 1]
+        xy, vel = x[:, [0, 3]], x[:, [1, 4]]
+        if tr.first_index + s0 > 0 and _uses_stop_duration(rule):
+            # one virtual sample before the window carries the stop duration of its first sample
+            c = float(tr.stop_s[s0])
+            moving = lib.features.stop_speed_mps + 1.0
+            t = np.concatenate([[t[0] - c if c > 0 else t[0] - 1.0], t])
+            xy = np.concatenate([xy[:1], xy])
+            vel = np.concatenate([[[0.0, 0.0] if c > 0 else [moving, 0.0]], vel])
+            m = np.concatenate([[-1], m]).astype(np.int8)
+        size = t.size
+        width = max((c.width for c in rule.when if c.kind == "approx" and not c.collapse), default=0)
+        if size < width and (seen >= width or not final):
+            # evaluate matches windows only once a track has `width` samples (any later sample holds
+            # them); virtual samples after the last decided one (trailing windows: unused) stand for them
+            pad = width - size
+            t = np.concatenate([t, t[-1] + np.arange(1, pad + 1)])
+            xy = np.concatenate([xy, np.repeat(xy[-1:], pad, axis=0)])
+            vel = np.concatenate([vel, np.repeat(vel[-1:], pad, axis=0)])
+            m = np.concatenate([m, np.full(pad, -1)]).astype(np.int8)
+        raised = _rule_at(lib, rule, m, Kinematics(t, xy, vel), np.arange(size - n, size))
+        for i, per in enumerate(raised):
+            out[i].extend(per)
+    return out
+
+
+def _live_run(tr: LiveTrack, config: LiveConfig, final: bool) -> tuple[LiveTrack, list[Alert], Decided]:
+    tr = _smooth_final(tr, config, final)
+    prof = config.profile
+    m, d = tr.t_s.size, tr.modes.size
+    last = m - 1 if final else m - 1 - decision_lag_samples(prof)
+    if last < d:
+        return replace(tr, pending=0), [], Decided()
+    a = max(0, d - classifier_span_samples(prof))
+    p0 = m - tr.P.shape[0]  # kept index of the first covariance held
+    if a < p0:
+        raise AssertionError(f"live track {tr.track_id}: covariances from {p0} kept, {a} needed")
+    x = tr.x[a:]
+    new_modes = classify(tr.t_s[a:], x[:, [0, 3]], prof, x, tr.P[a - p0 :])[d - a : last - a + 1]
+    modes = np.concatenate([tr.modes, new_modes.astype(np.int8)])
+    raised = _rule_raised(tr, modes, d, last, config, final)
+    sl = slice(d, last + 1)
+    alerts, st = extract_alerts(tr.track_id, tr.t_s[sl], tr.x[sl][:, [0, 3]], raised, tr.alerts,
                                 config.min_absence_s)
-    return replace(tr, decided_t_s=float(sm.t_s[last]), pending=0, alerts=st), alerts
+    decided = Decided(tr.t_s[sl].copy(), new_modes.astype(np.int8))
+    # keep what the next samples need: modes and kinematics over the longest rule window, the
+    # classifier's span of covariances (at least one sample, for the stop duration)
+    d_new = last + 1
+    cut = min(max(0, d_new - config.keep_samples), m - 1)
+    p_cut = max(p0, min(max(0, d_new - classifier_span_samples(prof)), m - 1))
+    tr = replace(tr, t_s=tr.t_s[cut:], x=tr.x[cut:], stop_s=tr.stop_s[cut:], modes=modes[cut:],
+                 P=tr.P[p_cut - p0 :], first_index=tr.first_index + cut, decided_t_s=float(tr.t_s[last]),
+                 pending=0, alerts=st)
+    return tr, alerts, decided

@@ -240,10 +240,10 @@ def test_live_chain_decides_the_same_alerts_as_the_offline_chain():
     cfg = LiveConfig.load("default", _STOPS, every_samples=3)
     live, got = LiveTrack("v"), []
     for k in range(t.size):
-        live, new = live_step(live, t[k], x_f[k], P_f[k], cfg)
+        live, new, _ = live_step(live, t[k], x_f[k], P_f[k], cfg)
         assert all(a.t_s <= t[k] - cfg.hold_samples * T for a in new)  # decided only once held back
         got += new
-    live, new = live_flush(live, cfg)
+    live, new, _ = live_flush(live, cfg)
     got += new
     assert [a.behaviour for a in got] == ["stopped", "stopped"]
     np.testing.assert_allclose([a.t_s for a in got], [a.t_s for a in offline], atol=1.0)
