@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from groundlink.behaviours import Raised, parse_library
+from groundlink.behaviours import Raised, load_library, parse_library
 from groundlink.chain import (
     DEFAULT_POSITION_SIGMA_M,
     INITIAL_SPEED_SIGMA_MPS,
@@ -13,16 +15,21 @@ from groundlink.chain import (
     LiveConfig,
     LiveTrack,
     PositionTrack,
+    classifier_span_samples,
     extract_alerts,
     grid_segments,
     live_flush,
     live_step,
     position_covariances,
+    recognise_track,
+    required_history_samples,
     smooth_estimates,
     smooth_position_tracks,
     track_alerts,
 )
+from groundlink.maths.modes import decision_lag_samples
 from groundlink.maths.smoothing import fixed_lag_smooth, rts_smooth
+from groundlink.profile import load_profile
 from payload.maths.singer import (
     DEFAULT_ALPHA,
     DEFAULT_SIGMA_M,
@@ -30,7 +37,7 @@ from payload.maths.singer import (
     singer_process_noise,
     singer_transition,
 )
-from tests.groundlink.synthetic import road_truth, smoothed_estimate
+from tests.groundlink.synthetic import Truth, road_truth, smoothed_estimate
 
 T = 0.5
 
@@ -250,3 +257,173 @@ def test_live_chain_decides_the_same_alerts_as_the_offline_chain():
     assert isinstance(live.alerts, AlertState) and live.t_s.size <= cfg.history
     with pytest.raises(ValueError, match="after the track's previous"):
         live_step(live, t[-1], x_f[-1], P_f[-1], cfg)
+
+
+# ------------------------------------------------------------- live: bounded history, exact decisions
+
+
+def _town_track(seed: int, stop_s: float = 200.0):
+    """A 7.5 min drive: weaving, a junction turn, a long stop, circling twice, a U-turn, erratic speed;
+    Kalman (not smoothed) estimates of it at 2 Hz: t (K,), x_f (K, 6), P_f (K, 6, 6)."""
+    # (duration s, speed at its end m/s, yaw rate rad/s, lateral offset gained m)
+    segs = [(20, 12, 0, 0), (4, 12, 0, 3.5), (3, 12, 0, -3.5), (4, 12, 0, 3.5), (15, 12, 0, 0),
+            (4, 8, 0.39, 0), (10, 0, 0, 0), (stop_s, 0, 0, 0), (10, 10, 0, 0), (63, 10, 0.2, 0),
+            (10, 6, 0, 0), (5.2, 6, 0.6, 0), (10, 12, 0, 0), (5, 6, 0, 0), (5, 12, 0, 0), (5, 6, 0, 0),
+            (5, 12, 0, 0), (5, 6, 0, 0), (20, 12, 0, 0), (3, 12, 0, -3.5), (3, 12, 0, 3.5), (40, 12, 0, 0)]
+    dt, psi, v = 0.05, 0.3, 12.0
+    pos = [np.zeros(2)]
+    for dur, v1, w, dl in segs:
+        n, v0 = int(round(dur / dt)), v
+        for i in range(1, n + 1):
+            s = i / n
+            v = v0 + (v1 - v0) * (10 * s**3 - 15 * s**4 + 6 * s**5)
+            lat_rate = dl * (30 * s**2 - 60 * s**3 + 30 * s**4) / dur
+            psi += w * dt
+            u = np.array([np.cos(psi), np.sin(psi)])
+            pos.append(pos[-1] + (v * u + lat_rate * np.array([-u[1], u[0]])) * dt)
+    step = int(round(T / dt))
+    p = np.array(pos)[::step]
+    t = np.arange(p.shape[0]) * T
+    vel = np.gradient(p, t, axis=0)
+    acc = np.gradient(vel, t, axis=0)
+    st = np.stack([p[:, 0], vel[:, 0], acc[:, 0], p[:, 1], vel[:, 1], acc[:, 1]], -1)[None]
+    est = smoothed_estimate(Truth(t, st), 3.0, np.random.default_rng(seed), smooth=False)
+    return t, est.state[0], est.cov
+
+
+def _run_live(cfg, t, x_f, P_f):
+    live, alerts, dec_t, dec_m, kept = LiveTrack("v"), [], [], [], 0
+    for k in range(t.size):
+        live, new, dec = live_step(live, t[k], x_f[k], P_f[k], cfg)
+        assert all(a.t_s <= t[k] - cfg.hold_samples * T + 1e-9 for a in new)
+        assert np.all(dec.t_s <= t[k] - cfg.hold_samples * T + 1e-9)
+        alerts += new
+        dec_t.append(dec.t_s)
+        dec_m.append(dec.modes)
+        kept = max(kept, live.t_s.size + live.raw_t_s.size)
+    live, new, dec = live_flush(live, cfg)
+    alerts += new
+    dec_t.append(dec.t_s)
+    dec_m.append(dec.modes)
+    return alerts, np.concatenate(dec_t), np.concatenate(dec_m), kept
+
+
+def _offline(cfg, t, x_f, P_f):
+    """The whole track at once: fixed-lag smoothing at the live lag, recognise(), alerts."""
+    sm = smooth_estimates(t, x_f, P_f, cfg.alpha, cfg.sigma_m, lag=cfg.smoother_lag_samples)
+    rec = recognise_track(sm, cfg.profile, cfg.behaviours)
+    alerts, _ = extract_alerts("v", sm.t_s, sm.xy, rec.raised, None, cfg.min_absence_s)
+    return sm, rec, alerts
+
+
+def _assert_same_alerts(live, offline):
+    assert [(a.t_s, a.behaviour, a.level, a.x_m, a.y_m) for a in live] == \
+        [(a.t_s, a.behaviour, a.level, a.x_m, a.y_m) for a in offline]
+    for a, b in zip(live, offline, strict=True):
+        assert a.evidence.keys() == b.evidence.keys()
+        for key, v in a.evidence.items():  # window sums: cumulative sums from another start (chain.py)
+            assert (v is None) == (b.evidence[key] is None)
+            if v is not None:
+                assert v == pytest.approx(b.evidence[key], abs=2e-3)
+
+
+@pytest.mark.parametrize("profile", ["default", "paper"])
+def test_live_chain_equals_offline_recognition_of_the_whole_track(profile):
+    """A 7.5 min track (longer than the kept history): every sample decided once, in order; its mode,
+    the behaviours and the alerts equal recognise() of the whole fixed-lag smoothed track."""
+    t, x_f, P_f = _town_track(3)
+    cfg = LiveConfig.load(profile, profile)
+    assert cfg.history < t.size
+    alerts, dec_t, dec_m, kept = _run_live(cfg, t, x_f, P_f)
+    sm, rec, offline = _offline(cfg, t, x_f, P_f)
+    np.testing.assert_array_equal(dec_t, sm.t_s)
+    np.testing.assert_array_equal(dec_m, rec.modes)
+    assert len({a.behaviour for a in offline}) >= 2  # the comparison has something to compare
+    _assert_same_alerts(alerts, offline)
+    assert kept <= cfg.history  # bounded, whatever the track's age
+
+
+_STOP_RULES = parse_library("""
+name = "stops-short-windows"
+[features]
+stop_speed_mps = 3.0  # the Kalman estimates' speed at a standstill is noise of ~1 m/s
+[[rule]]
+name = "long-stop"
+level = "worrying"
+window = 4
+when = [{ feature = "stop_duration_s", min = 150 }]
+[[rule]]
+name = "stop-20-25"
+level = "suspicious"
+window = 2
+when = [{ feature = "stop_duration_s", min = 20, max = 25 }, { count = ["0"], min = 1 }]
+[[rule]]
+name = "u-turn"
+level = "suspicious"
+window = 60
+when = [{ feature = "turn_back_deg", min = 150 }]
+""")
+
+
+@pytest.mark.parametrize("profile", ["default", "paper"])
+def test_live_chain_carries_a_stop_longer_than_its_history(profile):
+    """stop_duration_s is not bounded by a rule's window: a 200 s stop, a history of ~1 min kept."""
+    t, x_f, P_f = _town_track(4)
+    cfg = LiveConfig.load(profile, _STOP_RULES)
+    assert cfg.history * T < 150.0
+    alerts, dec_t, dec_m, kept = _run_live(cfg, t, x_f, P_f)
+    sm, rec, offline = _offline(cfg, t, x_f, P_f)
+    assert {"long-stop", "stop-20-25"} <= {a.behaviour for a in offline}
+    long_stop = next(a for a in offline if a.behaviour == "long-stop")
+    assert long_stop.evidence["stop_duration_s"] >= 150.0 > cfg.history * T
+    np.testing.assert_array_equal(dec_m, rec.modes)
+    _assert_same_alerts(alerts, offline)
+    assert kept <= cfg.history
+
+
+def test_required_history_follows_the_profile_and_the_library():
+    prof, lib = load_profile("default"), load_library("default")
+    need = required_history_samples(prof, lib)
+    longest = max(r.window for r in lib.rules)
+    assert need == max(longest - 1, classifier_span_samples(prof)) + 1 + decision_lag_samples(prof)
+    assert need >= longest + decision_lag_samples(prof)
+    wide = replace(prof, lane_change=replace(prof.lane_change, window_samples=401))
+    assert classifier_span_samples(wide) > classifier_span_samples(prof) + 300
+    assert required_history_samples(wide, lib) > need  # the lateral window's span and its decision lag
+    short = replace(lib, rules=lib.rules[:2])
+    assert required_history_samples(prof, short) < 100 < need
+    paper = load_profile("paper")
+    assert classifier_span_samples(paper) == paper.window.samples - 1
+    assert required_history_samples(paper, short) == max(longest_of(short) - 1, paper.window.samples - 1) + 1
+    with pytest.raises(ValueError, match="history_samples=10"):
+        LiveConfig(prof, lib, history_samples=10)
+    with pytest.raises(ValueError, match="every_samples=0"):
+        LiveConfig(prof, lib, every_samples=0)
+
+
+def longest_of(library) -> int:
+    return max(r.window for r in library.rules)
+
+
+_ANY_FIVE = parse_library("""
+name = "any-five"
+[[rule]]
+name = "five"
+level = "suspicious"
+window = 5
+when = [{ approx = "44444", width = 5, max_distance = 5 }]
+""")
+
+
+@pytest.mark.parametrize("profile", ["default", "paper"])
+def test_live_approximate_match_waits_for_a_full_width_as_offline(profile):
+    """evaluate matches width-symbol windows only in a track of at least `width` samples: the live
+    chain's first decisions (fewer samples than that so far) must not match shorter strings."""
+    t, x_f, P_f = _town_track(5)
+    t, x_f, P_f = t[:80], x_f[:80], P_f[:80]
+    cfg = LiveConfig.load(profile, _ANY_FIVE, every_samples=1, smoother_lag_samples=0)
+    alerts, _, dec_m, _ = _run_live(cfg, t, x_f, P_f)
+    sm, rec, offline = _offline(cfg, t, x_f, P_f)
+    assert [a.t_s for a in offline] == [t[4]]  # every window of 5 matches; the first ends at sample 4
+    np.testing.assert_array_equal(dec_m, rec.modes)
+    _assert_same_alerts(alerts, offline)
