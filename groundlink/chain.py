@@ -51,7 +51,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from groundlink.behaviours import LEVELS, Kinematics, Library, Raised, evaluate, load_library, rule_masks
-from groundlink.maths.matching import mode_string
+from groundlink.maths.matching import collapse_runs, count, mode_string
 from groundlink.maths.modes import classify, decision_lag_samples
 from groundlink.maths.smoothing import fixed_lag_smooth, rts_smooth
 from groundlink.profile import Profile, load_profile
@@ -742,6 +742,12 @@ def _smooth_final(tr: LiveTrack, config: LiveConfig, final: bool) -> LiveTrack:
 _POINTWISE = ("closest_return_m",)  # features costing (K, window) in features.compute: taken where decided
 
 
+def _pointwise(cond) -> bool:
+    """Conditions computed at the decided samples only (evaluate computes them at every sample of the
+    window: (K, window) work, or a Python loop over K): closest_return_m, collapsed counts."""
+    return (cond.kind == "feature" and cond.feature in _POINTWISE) or (cond.kind == "count" and cond.collapse)
+
+
 def _closest_return_at(xy: np.ndarray, idx: np.ndarray, window: int, return_path_m: float) -> np.ndarray:
     """groundlink.behaviours.features' ``closest_return_m`` (the same definition and arithmetic) at the
     samples ``idx`` (n,) of ``xy`` (K, 2) only: (n,)."""
@@ -766,15 +772,21 @@ def _evidence(v) -> float | int | None:
 
 def _rule_at(lib: Library, rule, modes: np.ndarray, kin: Kinematics, idx: np.ndarray) -> list[list[Raised]]:
     """groundlink.behaviours.evaluate of one rule at the samples ``idx`` (n,) of a window (K,)."""
-    if not any(c.kind == "feature" and c.feature in _POINTWISE for c in rule.when):
+    if not any(_pointwise(c) for c in rule.when):
         raised = evaluate(replace(lib, rules=(rule,)), modes, kin)
         return [raised[i] for i in idx]
     text = mode_string(modes)
     holds = np.ones(idx.size, dtype=bool)
     values: dict[str, np.ndarray] = {}
     for cond in rule.when:
-        if cond.kind == "feature" and cond.feature in _POINTWISE:
-            v = _closest_return_at(np.asarray(kin.xy, float), idx, rule.window, lib.features.return_path_m)
+        if _pointwise(cond):
+            if cond.kind == "count":  # evaluate: count in the run-collapsed window string
+                W, pats = rule.window, list(cond.patterns)
+                v = np.array([float(count(collapse_runs(text[max(0, k - W + 1) : k + 1]), pats))
+                              for k in idx.tolist()])
+            else:
+                xy = np.asarray(kin.xy, float)
+                v = _closest_return_at(xy, idx, rule.window, lib.features.return_path_m)
             ok = np.ones(idx.size, dtype=bool)
             if cond.min is not None:
                 ok &= v >= cond.min
