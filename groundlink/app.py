@@ -9,10 +9,12 @@ One loop on one thread (zenoh callbacks only queue, payload.adapters.zenoh_bus):
    gives the same vehicle the same id), so the same id from several UAVs is one vehicle. Per track
    the estimates are kept in time order and an estimate not after the track's newest one (the same
    (id, t) from another UAV, or a late one) is a duplicate, counted and dropped.
-3. **The chain, online on the message clock** (groundlink.chain ``live_step``): smoothing of the
-   fused estimates, recognise() (modes, mode strings, behaviour rules) and alert extraction at each
-   (track, behaviour)'s first appearance, decided once the profile's decision lag has passed.
-   Time is the messages' ``t_s``, never the wall clock.
+3. **The chain, online on the message clock** (groundlink.chain ``live_step``): fixed-lag smoothing
+   of the fused estimates, modes, mode strings, behaviour rules and alert extraction at each
+   (track, behaviour)'s first appearance, decided once the profile's decision lag has passed, at a
+   cost per estimate independent of the track's age. The modes of the samples it decides come back
+   with the alerts and go to the record's mode timeline. Time is the messages' ``t_s``, never the
+   wall clock.
 4. **Track end.** A track without an estimate for ``tracks.timeout_s`` of message time (against the
    newest message time seen) is flushed through the chain (its last samples decided), closed in the
    record, then forgotten. A batch older than that is late (refused, ``time_backwards``), unless

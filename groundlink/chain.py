@@ -31,8 +31,11 @@ else ``sigma_x, sigma_y`` (m, uncorrelated), else ``sigma`` (m, both axes), else
 sigma = mean |e| / sqrt(2 / pi) ~ 3.9 m), since a CSV of track estimates is most often the fused tracks.
 
 Path (b) (:func:`smooth_estimates`): the fused tracks already are Kalman/CI estimates; they are smoothed
-directly (RTS, or fixed-lag with ``lag``), F and Q from each step's own interval. :class:`LiveTrack`
-and :func:`live_step` run it incrementally for the live ground link.
+directly (RTS, or fixed-lag with ``lag``), F and Q from each step's own interval. :class:`LiveTrack`,
+:func:`live_step` and :func:`live_flush` run the chain incrementally for the live ground link at a cost
+per estimate independent of the track's age: fixed-lag smoothing, each sample's mode decided once and
+kept, each rule over its own window (:func:`required_history_samples`; the "live" section below); the
+results equal the offline chain on the fixed-lag smoothed track (``smooth_estimates(..., lag=S)``).
 
 Alerts (:func:`extract_alerts`): recognise() lists a behaviour at every sample where its rule holds; an
 alert is raised where a (track, behaviour) first appears, again only after it has been absent for more
