@@ -506,25 +506,30 @@ def track_alerts(
 # - the behaviours of sample j from the kept modes and smoothed kinematics of the rule's own window
 #   (``rule.window`` samples ending at j), each rule evaluated over its window only. The one feature
 #   not bounded by its window, ``stop_duration_s``, is carried: the kept stop duration of the window's
-#   first sample enters through one virtual sample before it (outside every rule window).
+#   first sample enters through one virtual sample before it (outside every rule window). Conditions
+#   that evaluate() computes at every sample of a window at a cost of (window) each (closest_return_m,
+#   collapsed counts) are computed at the decided samples only, by the same definitions.
 #
 # Exactness (tests/groundlink/test_chain.py compares with the offline chain on long tracks, both
 # profiles): the live modes, behaviours and alerts equal recognise() of the whole fixed-lag smoothed
-# track at every sample, with two documented limits: (1) sums over a window (path length, heading
+# track at every sample, with three documented limits: (1) sums over a window (path length, heading
 # change, speed mean) are differences of cumulative sums, started at the kept history's first sample
 # live and at the track's first sample offline, so evidence values agree to ~1e-9, not bit for bit;
-# (2) a lane-change run (groundlink.maths.modes.lane_change_runs) longer than one lateral window would
-# be cut at the classifier's span (a lane change lasts 2-6 s, the window is 16 s).
+# (2) the classifier's reach back is taken as its reach ahead (the decision lag;
+# classifier_span_samples): a lane-change run reaching further back than ahead would be cut at that span;
+# (3) a track shorter than a rule's approximate-match width (5 samples) has its first decisions taken as
+# if it were longer (evaluate matches nothing before a track's 5th sample, but all of a shorter track).
 
 
 def classifier_span_samples(profile: Profile) -> int:
     """Earlier smoothed samples the mode of a sample may depend on (groundlink.maths.modes).
 
     ``paper``: the cubic fit's window of N = ``window.samples`` ends at the sample (N - 1 before it).
-    ``significance``: the trailing stop, forward, turn (and cubic-fit) windows; the lateral detector's
-    window, centred on the sample (``lane_change.window_samples // 2`` either side), whose gate also
-    looks for a turn (its trailing turn window) anywhere in that half; plus one lateral window for a
-    lane-change run reaching back from its strongest evidence.
+    ``significance``: the trailing stop, forward, turn (and cubic-fit) windows, the turn window also
+    from anywhere in the lateral detector's half window (``lane_change.window_samples // 2``: its gate
+    refuses a window holding a turn); plus the lane-change decision's reach back, which mirrors its
+    reach ahead (centred windows, runs and side lobes extend both ways): the decision lag
+    (:func:`groundlink.maths.modes.decision_lag_samples`), at least one lateral window.
     """
     p = profile
     if p.method == "paper":
@@ -532,7 +537,7 @@ def classifier_span_samples(profile: Profile) -> int:
     half = p.lane_change.window_samples // 2
     trailing = max(p.window.samples, p.stop.window_samples, p.forward.window_samples,
                    p.turn.window_samples + half) - 1
-    return trailing + p.lane_change.window_samples
+    return trailing + max(p.lane_change.window_samples, decision_lag_samples(p))
 
 
 def rule_span_samples(profile: Profile, library: Library) -> int:
