@@ -567,8 +567,9 @@ class LiveConfig:
     samples decided then, a cost independent of the track's age); ``smoother_lag_samples``: the fixed lag
     S of the smoothing; the decision lag of the profile
     (:func:`groundlink.maths.modes.decision_lag_samples`) plus S holds back the newest samples;
-    ``history_samples``: 0 (derived: :func:`required_history_samples`) or at least that; smoothed
-    samples kept per track (the results do not depend on it).
+    ``history_samples``: smoothed samples kept per track, 0 or fewer than
+    :func:`required_history_samples`: that many (the results do not depend on it; a larger value only
+    keeps more).
     """
 
     profile: Profile
@@ -585,11 +586,6 @@ class LiveConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo:
                 raise ValueError(f"{name}={v!r}: must be an integer >= {lo} (samples)")
-        need = required_history_samples(self.profile, self.behaviours)
-        if 0 < self.history_samples < need:
-            raise ValueError(f"history_samples={self.history_samples!r}: below the {need} samples the "
-                             f"profile {self.profile.name!r} and library {self.behaviours.name!r} need "
-                             "(0: derived)")
 
     @classmethod
     def load(cls, profile: Profile | str = "default", behaviours: Library | str = "default",

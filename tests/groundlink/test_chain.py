@@ -391,12 +391,13 @@ def test_required_history_follows_the_profile_and_the_library():
     assert classifier_span_samples(wide) > classifier_span_samples(prof) + 300
     assert required_history_samples(wide, lib) > need  # the lateral window's span and its decision lag
     short = replace(lib, rules=lib.rules[:2])
-    assert required_history_samples(prof, short) < 100 < need
+    assert required_history_samples(prof, short) < longest < need  # the 6 min rules are gone
     paper = load_profile("paper")
     assert classifier_span_samples(paper) == paper.window.samples - 1
     assert required_history_samples(paper, short) == max(longest_of(short) - 1, paper.window.samples - 1) + 1
-    with pytest.raises(ValueError, match="history_samples=10"):
-        LiveConfig(prof, lib, history_samples=10)
+    assert LiveConfig(prof, lib, history_samples=10).keep_samples == LiveConfig(prof, lib).keep_samples
+    assert LiveConfig(prof, lib, history_samples=need + 100).keep_samples == need + 100 - 1 - \
+        decision_lag_samples(prof)
     with pytest.raises(ValueError, match="every_samples=0"):
         LiveConfig(prof, lib, every_samples=0)
 
