@@ -1,6 +1,7 @@
 """Lane-change and weaving detection of the ``default`` profile through the real estimation chain.
 
-    python -m bench.lane_changes [--seeds 40] [--normal 40] [--profile default] [--behaviours default]
+    python -m bench.lane_changes [--seeds 40] [--normal 40] [--noise-scale 1.0] [--profile default]
+                                 [--behaviours default]
     python -m bench.lane_changes --limit [--seeds 200]
 
 Chain per run (the paper's, Sections 2-3; as bench.table1): two UAVs on the orbits of ERRATA point 12
@@ -84,9 +85,11 @@ def weaving_runs(n: int, speed_mps: float, first_seed: int = 0, noise_scale: flo
     return truths, estimate(truths, [first_seed + i for i in range(n)], noise_scale=noise_scale)
 
 
-def normal_runs(n: int, first_seed: int = 0, duration_s: float = 300.0) -> tuple[list[Trajectory], Estimated]:
+def normal_runs(n: int, first_seed: int = 0, duration_s: float = 300.0,
+                noise_scale: float = 1.0) -> tuple[list[Trajectory], Estimated]:
+    """``n`` seeded normal drives (sitl.traffic.scenarios.normal_drive) through the chain."""
     truths = [normal_drive(first_seed + i, duration_s=duration_s) for i in range(n)]
-    return truths, estimate(truths, [10_000 + first_seed + i for i in range(n)])
+    return truths, estimate(truths, [10_000 + first_seed + i for i in range(n)], noise_scale=noise_scale)
 
 
 def events(modes: np.ndarray, symbol: int) -> int:
@@ -101,8 +104,8 @@ def worrying_times(rec, t_s: np.ndarray) -> np.ndarray:
 
 
 def measure_weaving(n: int, speed_mps: float, profile="default", behaviours="default",
-                    start_s: float = 31.5, within_s: float = 15.0) -> dict:
-    _, est = weaving_runs(n, speed_mps)
+                    start_s: float = 31.5, within_s: float = 15.0, noise_scale: float = 1.0) -> dict:
+    _, est = weaving_runs(n, speed_mps, noise_scale=noise_scale)
     hits, lat = 0, []
     for i in range(n):
         rec = recognise(est.t_s, est.xy[i], profile, behaviours, est.states[i], est.covs[i])
@@ -115,8 +118,9 @@ def measure_weaving(n: int, speed_mps: float, profile="default", behaviours="def
             "latency_s": float(np.median(lat)) if lat else None}
 
 
-def measure_normal(n: int, profile="default", behaviours="default", duration_s: float = 300.0) -> dict:
-    truths, est = normal_runs(n, duration_s=duration_s)
+def measure_normal(n: int, profile="default", behaviours="default", duration_s: float = 300.0,
+                   noise_scale: float = 1.0) -> dict:
+    truths, est = normal_runs(n, duration_s=duration_s, noise_scale=noise_scale)
     alarms = lcs = true_lcs = 0
     for i in range(n):
         rec = recognise(est.t_s, est.xy[i], profile, behaviours, est.states[i], est.covs[i])
@@ -189,13 +193,18 @@ def main(argv=None) -> int:
     ap.add_argument("--normal", type=int, default=40)
     ap.add_argument("--profile", default="default")
     ap.add_argument("--behaviours", default="default")
+    ap.add_argument("--noise-scale", type=float, default=1.0,
+                    help="multiplies the paper's sensor standard deviations (1: the paper's noise)")
     ap.add_argument("--limit", action="store_true", help="measure the information limit instead")
     a = ap.parse_args(argv)
     if a.limit:
         print(json.dumps(information_limit(a.seeds)))
         return 0
-    out = {"weaving": [measure_weaving(a.seeds, v, a.profile, a.behaviours) for v in (12.0, 18.0)],
-           "normal": measure_normal(a.normal, a.profile, a.behaviours)}
+    ns = a.noise_scale
+    out = {"noise_scale": ns,
+           "weaving": [measure_weaving(a.seeds, v, a.profile, a.behaviours, noise_scale=ns)
+                       for v in (12.0, 18.0)],
+           "normal": measure_normal(a.normal, a.profile, a.behaviours, noise_scale=ns)}
     for row in out["weaving"]:
         print(f"weaving at {row['speed_mps']:4.1f} m/s: flagged worrying within 15 s in "
               f"{row['detection_rate']:.0%} of {row['runs']} runs, median latency {row['latency_s']} s")

@@ -5,8 +5,8 @@ Two profiles ship in ``groundlink/profiles/``:
 - ``paper``: the paper's values (Section 4; ERRATA points 2, 3, 9): u < 1 m/s stops, max|theta| > 0.8
   rad/s is lateral, the signs of theta and a_f over the 1.5 s window decide the rest.
 - ``default``: the project's significance classifier (ERRATA point 10; groundlink.maths.modes and
-  groundlink.maths.lateral): lane changes from the lateral displacement of the smoothed track within a
-  longer window, gated on their significance against the estimate covariance.
+  groundlink.maths.lateral): lane changes as steps of the smoothed track's lateral offset from the
+  local road line, gated on their significance against the estimate covariance.
 
 A profile names its ``method`` (``paper`` or ``significance``) and holds one table per decision. Every
 field is checked: an unknown key, a wrong type or a value out of range is refused with the file, the
@@ -62,17 +62,21 @@ class TurnSection:
 class LaneChangeSection:
     """Lane changes (modes 2 and 7), significance method (groundlink.maths.lateral)."""
 
-    window_samples: int = _f(33, 5, 400, "samples in the lateral window (a lane change is 2-6 s)")
-    displacement_s: float = _f(4.0, 0.5, 60.0, "D: central span whose lateral displacement counts")
-    min_offset_m: float = _f(2.0, 0.0, 20.0, "fitted lateral offset needed (a lane is ~3.5 m)")
-    z_on: float = _f(3.0, 0.0, 50.0, "|offset| / std needed to enter a lane change")
+    window_samples: int = _f(49, 5, 401, "samples of the window centred on each sample (road line's span)")
+    exclude_samples: int = _f(4, 1, 200, "the road line leaves out samples nearer than this to the centre")
+    gap_samples: int = _f(2, 1, 100, "the step's two sides start this many samples either side of the centre")
+    side_samples: int = _f(3, 1, 100, "samples averaged on each side of the step")
+    min_step_m: float = _f(1.8, 0.0, 20.0, "lateral step needed to enter a lane change (a lane is ~3.5 m)")
+    z_on: float = _f(2.5, 0.0, 50.0, "|step| / (error_inflation * lateral std) needed to enter a lane change")
     z_off: float = _f(2.0, 0.0, 50.0, "... and to stay in it (hysteresis, <= z_on)")
-    peak_radius_samples: int = _f(4, 0, 400, "one lane change peak per this many samples")
-    sidelobe_ratio: float = _f(0.5, 0.0, 1.0, "below this share of an opposite peak: a side lobe")
+    sidelobe_samples: int = _f(8, 0, 400, "a step this near an opposite step ...")
+    sidelobe_ratio: float = _f(0.5, 0.0, 1.0, "... and below this share of its step is its side lobe")
+    max_run_samples: int = _f(6, 1, 400, "a run reaches this far from its core sample (bounds the lag)")
     max_heading_change_deg: float = _f(20.0, 0.0, 180.0, "no lane change across a turn or bend")
     min_speed_mps: float = _f(3.0, 0.0, 50.0, "no lane change below this speed")
-    error_correlation_s: float = _f(2.5, 0.0, 60.0, "correlation time of the smoothed position error")
-    white_fraction: float = _f(0.2, 0.0, 1.0, "share of the error variance that is uncorrelated")
+    error_inflation: float = _f(0.75, 0.01, 100.0, "std of the step over its modelled std (what the "
+                                "correlation model leaves out; calibrated on normal traffic)")
+    error_correlation_s: float = _f(2.0, 0.0, 60.0, "error correlation time without velocity covs")
     position_sigma_m: float = _f(1.5, 0.0, 100.0, "lateral position std used when no covariance is given")
 
 

@@ -1,29 +1,41 @@
-"""Lane-change evidence: the lateral displacement of the smoothed track, and its significance.
+"""Lane-change evidence: steps in the lateral offset of the smoothed track from the local road line.
 
-The project's answer to ERRATA point 10. A lane change is a lateral displacement of about a lane
-(3.5 m) over 2-6 s while the heading returns to the road's. In a window of ``L`` samples (span S)
-ending at sample k, the positions are projected on the left normal of the window's chord (its first
-to its last position), giving lateral offsets ``e``; the evidence is the lateral displacement across
-the window's central ``D`` seconds, less the share D / S of the displacement across the whole window
-(which removes the chord's tilt):
+The project's answer to ERRATA point 10. A lane change is a step of about a lane (3.5 m) in the lateral
+offset from the road, made in 2-6 s. For every sample k (the window is *centred* on k, so the evidence
+of a lane change sits on the samples of the change itself):
 
-    A = e(c + D/2) - e(c - D/2) - (D / S) (e(end) - e(start)),   e(x): mean of the 3 samples nearest x
+- the road line's direction ``u`` joins the mean position of the far samples before k
+  (``k - half .. k - exclude``) to that of the far samples after k (``k + exclude .. k + half``): a
+  least-squares line through the two groups, the central ``2 exclude - 1`` samples (the manoeuvre)
+  left out; ``n`` is its left normal (counter-clockwise of travel);
+- the step is the lateral displacement between the mean of the ``side`` samples just before k
+  (ending ``gap`` samples before k) and the mean of the ``side`` samples just after k (starting ``gap``
+  samples after k):
 
-A lane change centred in the window gives ``A ~ (1 - D/S) * 3.5 m``; one elsewhere in the window gives
-at most ``-(D/S) * 3.5 m`` (a side lobe, refused by groundlink.maths.modes.lane_change_runs). ``A`` is a
-fixed linear functional of the offsets, so the same weights serve every window; its standard deviation
-comes from the smoothed track's error model: per-sample lateral std ``sigma`` (from the covariance,
-``n^T P_xy n``) and a correlation ``rho(dt) = (1 - w) exp(-dt^2 / (2 tau^2)) + w [dt = 0]``, tau the
-error's correlation time (from the covariances: ``sigma_lat / sigma_vlat``) and w its uncorrelated share.
+      S_k = n . (mean p[k+gap .. k+gap+side-1] - mean p[k-gap-side+1 .. k-gap])
 
-Speed does not enter: the statistic is a displacement, so the same thresholds hold at 5 and at 20 m/s
-(a yaw-rate threshold needs 16 times the lateral acceleration at 20 m/s that it needs at 5 m/s). The
-limit is the information in the positions: at fused-estimate errors of ~1.5 m mean, correlated over
-~3 s, a single 3.5 m lane change is below the noise for any detector (the report of issue 3 gives the
-signal-to-noise ratios).
+  S > 0 is a step to the left. A lone lane change centred on k gives ``S ~ w (1 - d_near / d_far)`` (w
+  the lane, d the distances between the group centres: the road line tilts by the change itself);
+  with the default spans (``half = 16``, ``exclude = 4``, ``gap = 2``, ``side = 3``) ``S ~ 0.7 w``.
+- its significance ``z = S / (c sigma m(tau))``: ``sigma`` the lateral std of the samples (``n^T P n``
+  from the smoothed covariances, mean over the step's samples); ``m(tau) = sqrt(g^T R g)`` the std of
+  the difference of the two side means (weights g, +-1/side) for unit sigma under the error correlation
+  ``R_ij = exp(-(t_i - t_j)^2 / (2 tau^2))``, tau the error's correlation time (``sigma / sigma_v``,
+  sigma_v the lateral velocity std: for a smooth Gaussian process the derivative's std is the std over
+  the correlation time), or a fixed tau when no velocity covariance is given; ``c`` a factor for what
+  the model leaves out (the road line's own error, the model's shape), calibrated on normal traffic
+  through the real chain (bench.lane_changes: the std of z on roads without a lane change);
+- the heading change across the window: the angle between the direction of travel before k (far-before
+  mean to near-before mean) and after k (near-after mean to far-after mean); a turn or a bend refuses
+  the window.
 
-Reference: matched filtering of a known signal in correlated Gaussian noise, S. M. Kay, *Fundamentals of
-Statistical Signal Processing, Vol. II: Detection Theory*, 1998, ch. 4.
+Speed does not enter: the statistic is a displacement, so the same thresholds hold at 5 and at 20 m/s.
+The limit is the information in the positions: at the paper's fused-estimate errors (~1.5 m, correlated
+over ~3 s) a single 3.5 m lane change is near the noise for any detector (bench.lane_changes --limit).
+
+Reference: the step (edge) detector as a difference of window means, J. Canny, "A computational approach
+to edge detection", IEEE PAMI 8(6), 1986; significance of a linear statistic in correlated Gaussian
+noise, S. M. Kay, *Fundamentals of Statistical Signal Processing, Vol. II*, 1998, ch. 4.
 """
 
 from __future__ import annotations
@@ -31,145 +43,122 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 
 
 @dataclass(frozen=True)
-class LateralEvidence:
-    """Per-sample lane-change evidence for the window ending at each sample (NaN before a full window).
+class LateralSteps:
+    """Per-sample lane-change evidence for the window centred on each sample (NaN where it does not fit).
 
     Attributes:
-        offset_m: (K,) the lateral displacement A (positive: to the left).
-        z: (K,) A / std(A).
-        heading_change_rad: (K,) signed change of the chord direction between the window's two halves.
+        step_m: (K,) the lateral step S (positive: to the left of travel).
+        z: (K,) S / (inflation * sigma).
+        heading_change_rad: (K,) signed change of the direction of travel across the window.
+        sigma_m: (K,) the lateral position std used (sigma).
     """
 
-    offset_m: np.ndarray
+    step_m: np.ndarray
     z: np.ndarray
     heading_change_rad: np.ndarray
+    sigma_m: np.ndarray
 
 
-def displacement_weights(
-    tau_s: np.ndarray, displacement_s: float, correlation_s: float, white_fraction: float
-) -> tuple[np.ndarray, float]:
-    """Weights ``g`` with ``A = g . e`` (module docstring) and ``sqrt(g^T R g)``, the std of A for unit sigma.
-
-    Args:
-        tau_s: (L,) sample times of the window (any origin), increasing.
-        displacement_s: D, the central span whose lateral displacement is taken (< the window's span).
-        correlation_s: error correlation time tau (0: white errors).
-        white_fraction: uncorrelated share w of the error variance, in [0, 1].
-    """
-    tau = np.asarray(tau_s, float)
-    L = tau.shape[0]
-    c = tau - 0.5 * (tau[0] + tau[-1])
-    span = tau[-1] - tau[0]
-    g = np.zeros(L)
-
-    def add(x: float, weight: float) -> None:
-        i = int(np.argmin(np.abs(c - x)))
-        lo, hi = max(0, i - 1), min(L, i + 2)
-        g[lo:hi] += weight / (hi - lo)
-
-    share = min(displacement_s / span, 1.0)
-    add(0.5 * displacement_s, 1.0)
-    add(-0.5 * displacement_s, -1.0)
-    add(c[-1], -share)
-    add(c[0], share)
-    R = correlation_matrix(tau, correlation_s, white_fraction)
-    return g, float(np.sqrt(max(g @ R @ g, 0.0)))
+def _window_means(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Mean of x[lo .. hi] (inclusive, per row) for (K,) index arrays; x is (K, ...)."""
+    c = np.concatenate([np.zeros((1,) + x.shape[1:]), np.cumsum(x, axis=0)])
+    n = (hi - lo + 1).reshape((-1,) + (1,) * (x.ndim - 1))
+    return (c[hi + 1] - c[lo]) / n
 
 
-def correlation_matrix(tau_s: np.ndarray, correlation_s: float, white_fraction: float) -> np.ndarray:
-    """(L, L) error correlation ``(1 - w) exp(-dt^2 / 2 tau^2) + w I``."""
-    d = np.asarray(tau_s, float)[:, None] - np.asarray(tau_s, float)[None, :]
-    if correlation_s <= 0.0:
-        return np.eye(d.shape[0])
-    rho = np.exp(-0.5 * (d / correlation_s) ** 2)
-    return (1.0 - white_fraction) * rho + white_fraction * np.eye(d.shape[0])
+def side_difference_std(tau_s: np.ndarray, gap: int, side: int, sample_interval_s: float) -> np.ndarray:
+    """m(tau) (module docstring): std of the difference of the two side means for unit error std, (n,)
+    for tau_s (n,); white errors (tau = 0) give sqrt(2 / side)."""
+    off = (gap + np.arange(side)) * float(sample_interval_s)
+    tt = np.concatenate([-off, off])
+    g = np.concatenate([-np.ones(side), np.ones(side)]) / side
+    d = tt[:, None] - tt[None, :]
+    tau = np.maximum(np.asarray(tau_s, float), 1e-6)
+    R = np.exp(-0.5 * (d[None] / tau[:, None, None]) ** 2)
+    return np.sqrt(np.maximum(np.einsum("i,kij,j->k", g, R, g), 0.0))
 
 
-def lateral_displacement(
-    t_s: np.ndarray,
+def lateral_steps(
     xy: np.ndarray,
     position_cov: np.ndarray | None,
-    window: int,
-    displacement_s: float,
-    correlation_s: float,
-    white_fraction: float,
+    half: int,
+    exclude: int,
+    gap: int,
+    side: int,
+    inflation: float,
     position_sigma_m: float,
     velocity_cov: np.ndarray | None = None,
-) -> LateralEvidence:
-    """The lateral displacement A of every window of ``window`` samples (module docstring).
+    correlation_s: float = 2.0,
+    sample_interval_s: float = 0.5,
+) -> LateralSteps:
+    """The lateral step S of the window centred on every sample (module docstring).
 
     Args:
-        t_s: (K,) times, strictly increasing.
-        xy: (K, 2) smoothed positions, ENU metres.
+        xy: (K, 2) smoothed positions, ENU metres, at a uniform rate (2 Hz nominal).
         position_cov: (K, 2, 2) position covariances, or None to use ``position_sigma_m`` everywhere.
-        window: L, samples per window.
-        displacement_s: D, the central span whose lateral displacement is the evidence.
-        correlation_s: error correlation time tau used when ``velocity_cov`` is None.
-        white_fraction: uncorrelated share of the error variance.
+        half: the window reaches ``half`` samples either side of k (the road line's span).
+        exclude: the road line leaves out samples nearer than ``exclude`` to k (``1 <= exclude <= half``).
+        gap: the step's sides start ``gap`` samples either side of k (``gap >= 1``).
+        side: samples averaged on each side of the step (``gap + side - 1 <= half``).
+        inflation: c (module docstring).
         position_sigma_m: lateral std used when ``position_cov`` is None.
         velocity_cov: optional (K, 2, 2) velocity covariances: with ``position_cov`` they give the error
-            correlation time of each window, ``tau = sigma_lat / sigma_vlat`` (for a smooth Gaussian
-            process the derivative's std is the std over the correlation time), rounded to 0.1 s.
+            correlation time tau of each window (module docstring).
+        correlation_s: tau when ``velocity_cov`` or ``position_cov`` is None.
+        sample_interval_s: the sampling interval (the side samples' spacing in m(tau)).
     Returns:
-        :class:`LateralEvidence`, the window ending at sample k reported at k.
+        :class:`LateralSteps`; NaN on the first and last ``half`` samples.
+    Raises:
+        ValueError: a window setting out of range, or xy / position_cov of the wrong shape.
     """
-    t = np.asarray(t_s, float)
     p = np.asarray(xy, float)
-    K = t.shape[0]
-    out_a = np.full(K, np.nan)
-    out_z = np.full(K, np.nan)
-    out_h = np.full(K, np.nan)
-    if window > K:
-        return LateralEvidence(out_a, out_z, out_h)
-    tw = sliding_window_view(t, window)  # (W, L)
-    pw = np.moveaxis(sliding_window_view(p, window, axis=0), -1, -2)  # (W, L, 2)
-    W = pw.shape[0]
-    chord = pw[:, -1] - pw[:, 0]
-    norm = np.linalg.norm(chord, axis=-1)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise ValueError(f"xy has shape {p.shape}: expected (K, 2)")
+    if not (1 <= exclude <= half and gap >= 1 and side >= 1 and gap + side - 1 <= half):
+        raise ValueError(f"half={half}, exclude={exclude}, gap={gap}, side={side}: need "
+                         "1 <= exclude <= half, "
+                         "gap >= 1, side >= 1 and gap + side - 1 <= half")
+    K = p.shape[0]
+    nan = np.full(K, np.nan)
+    if 2 * half + 1 > K:
+        return LateralSteps(nan, nan.copy(), nan.copy(), nan.copy())
+    k = np.arange(half, K - half)
+    far_b = _window_means(p, k - half, k - exclude)
+    far_a = _window_means(p, k + exclude, k + half)
+    near_b = _window_means(p, k - gap - side + 1, k - gap)
+    near_a = _window_means(p, k + gap, k + gap + side - 1)
+    chord = far_a - far_b
+    norm = np.linalg.norm(chord, axis=1)
     ok = norm > 1e-6
     u = np.where(ok[:, None], chord / np.where(ok, norm, 1.0)[:, None], np.array([1.0, 0.0]))
-    nrm = np.stack([-u[:, 1], u[:, 0]], axis=-1)  # left normal
-    lat = np.einsum("wlc,wc->wl", pw - pw[:, :1], nrm)
+    nrm = np.stack([-u[:, 1], u[:, 0]], axis=1)
+    step = np.einsum("kc,kc->k", near_a - near_b, nrm)
+    d1 = near_b - far_b
+    d2 = far_a - near_a
+    dpsi = np.arctan2(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0], np.einsum("kc,kc->k", d1, d2))
+    tau = np.full(k.shape[0], float(correlation_s))
     if position_cov is None:
-        sig = np.full(W, float(position_sigma_m))
-        tau_c = np.full(W, float(correlation_s))
+        sig = np.full(k.shape[0], float(position_sigma_m))
     else:
-        cw = np.moveaxis(sliding_window_view(np.asarray(position_cov, float), window, axis=0), -1, 1)
-        var = np.maximum(np.einsum("wc,wlcd,wd->wl", nrm, cw, nrm), 0.0).mean(axis=1)  # (W,)
-        sig = np.sqrt(var)
-        if velocity_cov is None:
-            tau_c = np.full(W, float(correlation_s))
-        else:
-            vw = np.moveaxis(sliding_window_view(np.asarray(velocity_cov, float), window, axis=0), -1, 1)
-            vvar = np.maximum(np.einsum("wc,wlcd,wd->wl", nrm, vw, nrm), 0.0).mean(axis=1)
-            tau_c = np.sqrt(var / np.maximum(vvar, 1e-12))
-    tau_c = np.round(np.clip(tau_c, 0.0, 60.0), 1)
-    rel = tw - tw[:, :1]
-    uniform = np.allclose(rel, rel[0], rtol=0.0, atol=1e-6)
-    A = np.empty(W)
-    gn = np.empty(W)
-    cache: dict[float, tuple[np.ndarray, float]] = {}
-    for tc in np.unique(tau_c) if uniform else ():
-        if float(tc) not in cache:
-            cache[float(tc)] = displacement_weights(rel[0], displacement_s, float(tc), white_fraction)
-        g, gnorm = cache[float(tc)]
-        sel = tau_c == tc
-        A[sel] = lat[sel] @ g
-        gn[sel] = gnorm
-    if not uniform:  # non-uniform sampling: weights per window
-        for w in range(W):
-            g, gn[w] = displacement_weights(rel[w], displacement_s, float(tau_c[w]), white_fraction)
-            A[w] = lat[w] @ g
-    stdA = np.maximum(sig * gn, 1e-12)
-    half = window // 2
-    d1 = pw[:, half] - pw[:, 0]
-    d2 = pw[:, -1] - pw[:, half]
-    dpsi = np.arctan2(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0], np.einsum("wc,wc->w", d1, d2))
-    out_a[window - 1 :] = A
-    out_z[window - 1 :] = A / stdA
-    out_h[window - 1 :] = dpsi
-    return LateralEvidence(out_a, out_z, out_h)
+        P = np.asarray(position_cov, float)
+        if P.shape != (K, 2, 2):
+            raise ValueError(f"position_cov has shape {P.shape}: expected ({K}, 2, 2)")
+        lat_var = _window_means(P, k - gap - side + 1, k + gap + side - 1)  # mean covariance over the step
+        sig = np.sqrt(np.maximum(np.einsum("kc,kcd,kd->k", nrm, lat_var, nrm), 0.0))
+        if velocity_cov is not None:
+            V = np.asarray(velocity_cov, float)
+            if V.shape != (K, 2, 2):
+                raise ValueError(f"velocity_cov has shape {V.shape}: expected ({K}, 2, 2)")
+            v_var = _window_means(V, k - gap - side + 1, k + gap + side - 1)
+            sig_v = np.sqrt(np.maximum(np.einsum("kc,kcd,kd->k", nrm, v_var, nrm), 1e-12))
+            tau = np.clip(sig / sig_v, 0.0, 60.0)
+    m = side_difference_std(tau, gap, side, sample_interval_s)
+    out_s, out_z, out_h, out_sig = nan, nan.copy(), nan.copy(), nan.copy()
+    out_s[k] = np.where(ok, step, np.nan)
+    out_z[k] = np.where(ok, step / np.maximum(inflation * sig * m, 1e-12), np.nan)
+    out_h[k] = np.where(ok, dpsi, np.nan)
+    out_sig[k] = sig
+    return LateralSteps(out_s, out_z, out_h, out_sig)

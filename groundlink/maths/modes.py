@@ -12,29 +12,31 @@ Decision order (ERRATA 9): u < u_stop -> 0; else if max|theta| > theta_max: a si
 max theta > 0 else 8 (ERRATA 2); else a sign change of a_f is 6 if a_f(0) > 0 else 3, and no sign
 change is 4 if a_f(0) > 0 else 5. The mode of a window is the mode of its last sample.
 
-``significance`` -- the project's default (ERRATA 10), per sample k from trailing windows of the
-smoothed track (states and covariances when given; otherwise derivatives of the cubic fit and the
-profile's fallback standard deviations). In order:
+``significance`` -- the project's default (ERRATA 10), per sample k from windows of the smoothed track
+(trailing ones, and a centred one for lane changes; states and covariances when given, otherwise
+derivatives of the cubic fit and the profile's fallback standard deviations). In order:
 
 - 0 when the least speed of the last ``stop.window_samples`` samples is below
   ``max(stop.speed_mps, min(stop.sigma * speed std, stop.max_speed_mps))`` (a standstill's estimated
   speed is noise of about the speed std; an uncertain start of track is not a stop above max_speed_mps);
 - 1 / 8 when the heading change over the last ``turn.window_samples`` samples exceeds both
   ``turn.heading_change_deg`` and ``turn.sigma`` times its std, above ``turn.min_speed_mps``;
-- 2 / 7 while a lane change is under way: the lateral displacement of groundlink.maths.lateral over
-  ``lane_change.window_samples`` is beyond ``min_offset_m`` and ``z_on`` standard deviations to enter,
-  ``z_off`` to stay (hysteresis), one peak per ``peak_radius_samples``, side lobes refused
-  (``sidelobe_ratio``, see :func:`lane_change_runs`), with no turn in the window, no bend
-  (``max_heading_change_deg``) and speed above
-  ``min_speed_mps``;
+- 2 / 7 on the samples of a lane change: the step of the lateral offset from the local road line
+  (groundlink.maths.lateral, a window of ``lane_change.window_samples`` centred on the sample) is at
+  least ``min_step_m`` and ``z_on`` standard deviations to enter, ``z_off`` to stay (hysteresis,
+  at most ``max_run_samples`` from the strongest evidence), side lobes of an opposite step refused
+  (``sidelobe_samples``, ``sidelobe_ratio``; :func:`lane_change_runs`), with no turn in the window,
+  no bend (``max_heading_change_deg``) and speed above ``min_speed_mps``; 2 is a step to the left of
+  travel (counter-clockwise), 7 to the right;
 - else forward modes from the *significant* forward acceleration over ``forward.window_samples``
   (|a_f| > max(deadband, sigma * std)): + then - is 6, - then + is 3, only + or none is 4
   ("ahead": the paper has no steady mode), only - is 5.
 
-Lags: every decision looks back (the mode at k describes the trailing windows ending at k, so a lane
-change shows about half a lateral window, ~8 s, after its middle); the lane-change peak and side-lobe
-tests also look ahead, so the mode at sample k is final only once :func:`decision_lag_samples` later
-samples have been classified (0 for the paper method). A live caller classifies with that lag.
+Lags: the stop, turn and forward decisions look back; the lane-change evidence is centred, so a lane
+change is marked on its own samples, and the mode at sample k is final only once
+:func:`decision_lag_samples` later samples have been classified (half the lateral window, plus the
+run and side-lobe reach: 19 s with the default profile; 0 for the paper method). A live caller
+classifies with that lag.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from groundlink.maths.approximation import WindowFit, window_fit
-from groundlink.maths.lateral import lateral_displacement
+from groundlink.maths.lateral import lateral_steps
 
 STOPPING, LEFT_TURN, LEFT_LANE_CHANGE, WIDENING_GAP = 0, 1, 2, 3
 ACCELERATING, DECELERATING, CLOSING_GAP, RIGHT_LANE_CHANGE, RIGHT_TURN = 4, 5, 6, 7, 8
@@ -200,65 +202,64 @@ def _trailing_min(x: np.ndarray, n: int) -> np.ndarray:
     return sliding_window_view(padded, n).min(axis=1)
 
 
-def _sidelobe_window(profile) -> int:
-    """Side lobes lie within half a lateral window of their main lobe."""
-    return profile.lane_change.window_samples // 2 + 1
+def _centred_any(x: np.ndarray, half: int) -> np.ndarray:
+    """any of x[k - half .. k + half] for every k (bool (K,))."""
+    return _centred_any_max(x.astype(float), half) > 0
+
+
+def _centred_any_max(x: np.ndarray, half: int) -> np.ndarray:
+    """max of x[k - half .. k + half] (clipped at the ends) for every k."""
+    x = np.asarray(x, dtype=float)
+    if x.size == 0:
+        return x.copy()
+    padded = np.concatenate([np.full(half, -np.inf), x, np.full(half, -np.inf)])
+    return sliding_window_view(padded, 2 * half + 1).max(axis=1)
 
 
 def decision_lag_samples(profile) -> int:
     """How many later samples the mode of a sample depends on (see the module docstring)."""
     if profile.method == "paper":
         return 0
-    radius = profile.lane_change.peak_radius_samples
-    return max(radius, _sidelobe_window(profile)) + radius
+    lc = profile.lane_change
+    return lc.window_samples // 2 + lc.max_run_samples + max(lc.max_run_samples, lc.sidelobe_samples)
 
 
-def lane_change_runs(
-    offset_m: np.ndarray,
-    z: np.ndarray,
-    gate: np.ndarray,
-    min_offset_m: float,
-    z_on: float,
-    z_off: float,
-    radius: int,
-    sidelobe_window: int = 0,
-    sidelobe_ratio: float = 0.0,
-) -> np.ndarray:
-    """Lane-change runs from the lateral-displacement evidence: +1 left, -1 right, 0 none, per sample (K,).
+def lane_change_runs(step_m: np.ndarray, z: np.ndarray, gate: np.ndarray, min_step_m: float, z_on: float,
+                     z_off: float, sidelobe_samples: int = 0, sidelobe_ratio: float = 0.0,
+                     max_run_samples: int = 6) -> np.ndarray:
+    """Lane-change runs from the lateral-step evidence: +1 left, -1 right, 0 none, per sample (K,).
 
-    A lane change is a peak: a sample where the gate holds, |z| >= z_on, |offset| >= min_offset_m, and
-    |z| is the largest of all such samples within ``radius`` samples either side. A lane change sliding
-    through the window leaves opposite-sign side lobes, at most D/S of its size, where it sits outside
-    the window's central span: a peak smaller than ``sidelobe_ratio`` times an opposite-sign peak within
-    ``sidelobe_window`` samples is such a lobe, not a lane change. A run extends either side of its
-    peak, at most ``radius`` samples, while the sign holds, the gate holds and |z| >= z_off
-    (hysteresis). The decision at sample k uses samples up to ``k + max(radius, sidelobe_window)``.
+    A run starts where the gate holds, |z| >= z_on and |step| >= min_step_m (a core sample), and extends
+    either way while the sign holds, the gate holds, |z| >= z_off and |step| >= min_step_m / 2
+    (hysteresis), at most ``max_run_samples`` from its core sample; runs of one sign that touch are one
+    lane change, a sign change ends a run. A lane change leaves opposite-sign side lobes just before and
+    after it (the road line tilts towards the new lane, by the share d_near / d_far of the step,
+    groundlink.maths.lateral): a core sample whose |step| (the largest of its sign within
+    ``max_run_samples``) is below ``sidelobe_ratio`` times the |step| of an opposite-sign core sample at
+    most ``sidelobe_samples`` away is such a lobe and seeds no run. A rapid reversal (two lane changes of
+    like size) keeps both. The decision at k uses the evidence up to
+    ``k + max_run_samples + max(max_run_samples, sidelobe_samples)``.
     """
+    s = np.sign(np.nan_to_num(step_m))
+    az = np.abs(np.nan_to_num(z))
+    ab = np.abs(np.nan_to_num(step_m))
+    core = gate & (az >= z_on) & (ab >= min_step_m)
+    keep = gate & (az >= z_off) & (ab >= 0.5 * min_step_m)
     K = z.shape[0]
-    cand = gate & (np.abs(z) >= z_on) & (np.abs(offset_m) >= min_offset_m)
-    az = np.where(cand, np.abs(z), -np.inf)
-    peaks = []
-    for k in np.flatnonzero(cand):
-        lo, hi = max(0, k - radius), min(K, k + radius + 1)
-        if az[k] < az[lo:hi].max() or (az[lo:k] == az[k]).any():  # not the (first) strongest nearby
-            continue
-        peaks.append(k)
-    keep_peaks = []
-    for k in peaks:
-        rivals = [j for j in peaks if j != k and abs(j - k) <= sidelobe_window
-                  and np.sign(offset_m[j]) != np.sign(offset_m[k])]
-        if any(abs(offset_m[k]) < sidelobe_ratio * abs(offset_m[j]) for j in rivals):
-            continue
-        keep_peaks.append(k)
+    left = np.where(core & (s > 0), ab, 0.0)
+    right = np.where(core & (s < 0), ab, 0.0)
+    r, w = max_run_samples, sidelobe_samples
+    own_l, own_r = _centred_any_max(left, r), _centred_any_max(right, r)
+    opp_l, opp_r = _centred_any_max(right, w), _centred_any_max(left, w)  # opposite of a left: right
+    lobe = np.where(s > 0, own_l < sidelobe_ratio * opp_l, own_r < sidelobe_ratio * opp_r)
     out = np.zeros(K, dtype=np.int8)
-    for k in keep_peaks:
-        sgn = 1 if offset_m[k] > 0 else -1
-        keep = gate & (np.sign(offset_m) == sgn) & (np.abs(z) >= z_off)
+    for k in np.flatnonzero(core & ~lobe):
+        sgn = int(s[k])
         a = k
-        while a - 1 >= max(0, k - radius) and keep[a - 1] and out[a - 1] == 0:
+        while a - 1 >= max(0, k - r) and keep[a - 1] and s[a - 1] == sgn and out[a - 1] != -sgn:
             a -= 1
         b = k
-        while b + 1 < min(K, k + radius + 1) and keep[b + 1] and out[b + 1] == 0:
+        while b + 1 < min(K, k + r + 1) and keep[b + 1] and s[b + 1] == sgn and out[b + 1] != -sgn:
             b += 1
         out[a : b + 1] = sgn
     return out
@@ -305,10 +306,13 @@ def _classify_significance(t, p, profile, states, covs) -> np.ndarray:
         else:
             modes[k] = CLOSING_GAP if nz[0] > 0 else WIDENING_GAP
 
-    # lane changes (peaks and hysteresis over the lateral-displacement evidence)
+    # lane changes: steps of the lateral offset from the local road line (groundlink.maths.lateral)
     lc = profile.lane_change
-    evidence = lateral_displacement(t, p, Pp, lc.window_samples, lc.displacement_s, lc.error_correlation_s,
-                        lc.white_fraction, lc.position_sigma_m, Pv if covs is not None else None)
+    half = lc.window_samples // 2
+    dt = float(np.median(np.diff(t))) if K > 1 else 0.5
+    ev = lateral_steps(p, Pp, half, min(lc.exclude_samples, half), lc.gap_samples,
+                       min(lc.side_samples, half - lc.gap_samples + 1), lc.error_inflation,
+                       lc.position_sigma_m, Pv if covs is not None else None, lc.error_correlation_s, dt)
     # turns first: a lane change is not looked for in a window that holds a turn
     tn = profile.turn
     lag = tn.window_samples - 1
@@ -320,15 +324,14 @@ def _classify_significance(t, p, profile, states, covs) -> np.ndarray:
         d_std[lag:] = np.hypot(heading_std[lag:], heading_std[:-lag] if lag else heading_std[lag:])
         fast = _trailing_min(speed, tn.window_samples) >= tn.min_speed_mps
         turn = fast & (np.abs(d_heading) >= np.maximum(np.radians(tn.heading_change_deg), tn.sigma * d_std))
-    recent_turn = -_trailing_min(-turn.astype(float), lc.window_samples) > 0
-
-    min_speed_lc = _trailing_min(speed, lc.window_samples)
-    bend = np.abs(np.nan_to_num(evidence.heading_change_rad, nan=np.inf))
+    span = 2 * half + 1
+    turn_near = _centred_any(turn, half)
+    min_speed_lc = -_centred_any_max(-speed, half)
+    bend = np.abs(np.nan_to_num(ev.heading_change_rad, nan=np.inf))
     straight = bend <= np.radians(lc.max_heading_change_deg)
-    gate = straight & (min_speed_lc >= lc.min_speed_mps) & ~recent_turn
-    lane = lane_change_runs(np.nan_to_num(evidence.offset_m), np.nan_to_num(evidence.z), gate,
-                            lc.min_offset_m, lc.z_on, lc.z_off, lc.peak_radius_samples,
-                            _sidelobe_window(profile), lc.sidelobe_ratio)
+    gate = straight & (min_speed_lc >= lc.min_speed_mps) & ~turn_near & (span <= K)
+    lane = lane_change_runs(ev.step_m, ev.z, gate, lc.min_step_m, lc.z_on, lc.z_off, lc.sidelobe_samples,
+                            lc.sidelobe_ratio, lc.max_run_samples)
     modes[lane > 0] = LEFT_LANE_CHANGE
     modes[lane < 0] = RIGHT_LANE_CHANGE
 

@@ -2,11 +2,10 @@
 
 Two UAVs on the paper's orbits measure the vehicle, Kalman per UAV, CI fusion, RTS smoothing
 (bench.lane_changes.estimate, the chain of bench.table1), then groundlink.recognition.recognise with
-the smoothed states and covariances. What holds today: no false worrying alert on straight driving at
-the paper's noise, and the right lane-change direction at a fifth of it. The weaving at the paper's noise
-is not asserted: ``python -m bench.lane_changes --limit`` measures the whole weave's ideal matched-filter
-SNR in the smoothed track at ~2.7 (positions) to ~3.0 (with velocities and accelerations), below what
-95% detection at a low false-alarm rate needs (see the issue 3 report).
+the smoothed states and covariances and the default profile and library. ``noise_scale`` multiplies the
+paper's sensor standard deviations. At the paper's full noise the weave is near the information in the
+smoothed track (``python -m bench.lane_changes --limit``) and is not asserted; what is asserted there is
+that ordinary driving raises no worrying alert.
 """
 
 from __future__ import annotations
@@ -14,33 +13,88 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.lane_changes import weaving_runs, worrying_times
+from bench.lane_changes import events, normal_runs, weaving_runs, worrying_times
 from groundlink.maths.modes import LEFT_LANE_CHANGE, RIGHT_LANE_CHANGE
 from groundlink.recognition import recognise
 
 NO_CHANGES = {"left_at_s": 1e3, "right_at_s": 1e3, "abrupt_at_s": None}  # changes after the end: none
+START_S, WITHIN_S = 31.5, 15.0  # the weave begins at 31.5 s (Section 6.3); flagged within 15 s
+
+
+def _recognise(est, i):
+    return recognise(est.t_s, est.xy[i], "default", "default", est.states[i], est.covs[i])
 
 
 @pytest.mark.parametrize("speed", [12.0, 18.0])
-def test_straight_driving_at_the_papers_noise_raises_no_worrying_alert(speed):
-    _, est = weaving_runs(6, speed, first_seed=100, **NO_CHANGES)
-    for i in range(6):
-        rec = recognise(est.t_s, est.xy[i], "default", "default", est.states[i], est.covs[i])
-        assert worrying_times(rec, est.t_s).size == 0
-        assert not np.isin(rec.modes, [LEFT_LANE_CHANGE, RIGHT_LANE_CHANGE]).any()
-
-
-@pytest.mark.parametrize(("direction", "mode", "other"), [("left", LEFT_LANE_CHANGE, RIGHT_LANE_CHANGE),
-                                                          ("right", RIGHT_LANE_CHANGE, LEFT_LANE_CHANGE)])
-def test_lane_change_direction_through_the_chain_at_a_fifth_of_the_papers_noise(direction, mode, other):
+def test_weaving_is_flagged_worrying_within_15_s_at_030_of_the_papers_noise(speed):
     n = 8
-    _, est = weaving_runs(n, 12.0, first_seed=200, noise_scale=0.2, left_at_s=1e3, right_at_s=1e3,
-                          abrupt_at_s=30.0, abrupt_s=2.0, abrupt_direction=direction)
-    seen = only_wrong = 0
+    _, est = weaving_runs(n, speed, first_seed=300, noise_scale=0.3)
+    flagged = 0
     for i in range(n):
-        m = recognise(est.t_s, est.xy[i], "default", "default", est.states[i], est.covs[i]).modes
-        seen += bool((m == mode).any())
-        only_wrong += bool((m == other).any() and not (m == mode).any())
-        assert not np.isin(m[est.t_s < 25.0], [LEFT_LANE_CHANGE, RIGHT_LANE_CHANGE]).any()  # before it: none
-    assert seen >= 5
-    assert only_wrong == 0
+        rec = _recognise(est, i)
+        w = worrying_times(rec, est.t_s)
+        assert not (w < START_S).any()  # nothing worrying before the weave
+        flagged += bool(((w >= START_S) & (w <= START_S + WITHIN_S)).any())
+        assert "weaving" in {r.name for per in rec.raised for r in per} or not w.size
+    assert flagged >= 7
+
+
+def test_lane_change_direction_through_the_chain_at_020_of_the_papers_noise():
+    """A lone 2 s lane change at 30 s (3.5 m, the new lane kept), left or right: marked on its own samples,
+    its way. A lone change steps less than a weave's edges (the road line tilts towards the new lane,
+    groundlink.maths.lateral), so this is asserted at 0.2 of the paper's noise."""
+    n = 8
+    seen = 0
+    for direction, mode, other in (("left", LEFT_LANE_CHANGE, RIGHT_LANE_CHANGE),
+                                   ("right", RIGHT_LANE_CHANGE, LEFT_LANE_CHANGE)):
+        _, est = weaving_runs(n, 12.0, first_seed=200, noise_scale=0.2, left_at_s=1e3, right_at_s=1e3,
+                              abrupt_at_s=30.0, abrupt_s=2.0, abrupt_direction=direction)
+        t = est.t_s
+        during = (t >= 28.0) & (t <= 34.0)
+        for i in range(n):
+            m = _recognise(est, i).modes
+            seen += bool((m[during] == mode).any())
+            assert not (m[during] == other).any()  # never the wrong way on the change itself
+            assert not np.isin(m[t < 25.0], [LEFT_LANE_CHANGE, RIGHT_LANE_CHANGE]).any()  # before it: none
+    assert seen >= 10  # of 16
+
+
+def test_weave_edges_have_the_right_directions_at_030_of_the_papers_noise():
+    """Left at 31.5 s ('2' on 31.5-34 s), back right at 35.5 s, right at 39 s ('7' on 35.5-41.5 s)."""
+    n = 8
+    _, est = weaving_runs(n, 12.0, first_seed=400, noise_scale=0.3, abrupt_at_s=None)
+    t = est.t_s
+    first, second = (t >= 31.0) & (t <= 34.5), (t >= 35.5) & (t <= 41.5)
+    right_way = 0
+    for i in range(n):
+        m = _recognise(est, i).modes
+        assert not (m[first] == RIGHT_LANE_CHANGE).any() and not (m[second] == LEFT_LANE_CHANGE).any()
+        right_way += bool((m[first] == LEFT_LANE_CHANGE).any() and (m[second] == RIGHT_LANE_CHANGE).any())
+    assert right_way >= 7
+
+
+@pytest.mark.parametrize("noise_scale", [1.0, 0.3])
+@pytest.mark.parametrize("speed", [12.0, 18.0])
+def test_straight_driving_raises_no_worrying_alert(speed, noise_scale):
+    _, est = weaving_runs(6, speed, first_seed=100, noise_scale=noise_scale, **NO_CHANGES)
+    spurious = 0
+    for i in range(6):
+        rec = _recognise(est, i)
+        assert worrying_times(rec, est.t_s).size == 0
+        spurious += events(rec.modes, LEFT_LANE_CHANGE) + events(rec.modes, RIGHT_LANE_CHANGE)
+    # a lone spurious lane change may come from the paper's noise (~0.5 an hour on normal traffic,
+    # bench.lane_changes); none at 0.3 of it
+    assert spurious <= (1 if noise_scale == 1.0 else 0)
+
+
+@pytest.mark.parametrize("noise_scale", [1.0, 0.3])
+def test_normal_traffic_raises_no_worrying_alert(noise_scale):
+    """Ordinary drives (overtakes: a lane change out and one back 10-20 s later, turns, stops)."""
+    truths, est = normal_runs(6, first_seed=700, duration_s=240.0, noise_scale=noise_scale)
+    changes = 0
+    for i in range(6):
+        rec = _recognise(est, i)
+        assert worrying_times(rec, est.t_s).size == 0
+        lab = truths[i].labels
+        changes += int(np.isin(lab, ["lane_change_left", "lane_change_right"]).any())
+    assert changes >= 2  # the drives do hold ordinary lane changes

@@ -224,10 +224,11 @@ def test_decision_lag_bounds_how_far_ahead_a_mode_looks():
     assert decision_lag_samples(PAPER) == 0
     lag = decision_lag_samples(DEFAULT)
     rng = np.random.default_rng(3)
-    t = np.arange(0, 60, DT)
-    tr = road_truth(t, 10.0, lane_changes=[(20, 4.0, 3.5), (34, 4.0, -3.5)], heading_rad=0.5)
+    t = np.arange(0, 80, DT)
+    tr = road_truth(t, 10.0, lane_changes=[(20, 3.0, 3.5), (28, 3.0, -3.5)], heading_rad=0.5)
     est = smoothed_estimate(tr, 1.0, rng)
     full = classify(t, est.xy[0], DEFAULT, est.state[0], est.cov)
-    for cut in (50, 70, 90):  # classify a prefix: modes older than the lag must not change
+    assert {LEFT_LANE_CHANGE, RIGHT_LANE_CHANGE} <= set(full.tolist())  # the lag matters here
+    for cut in (60, 75, 90, 120):  # classify a prefix: modes older than the lag must not change
         part = classify(t[:cut], est.xy[0, :cut], DEFAULT, est.state[0, :cut], est.cov[:cut])
         assert (part[: cut - lag] == full[: cut - lag]).all()
