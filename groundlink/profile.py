@@ -72,6 +72,7 @@ class LaneChangeSection:
     sidelobe_samples: int = _f(8, 0, 400, "a step this near an opposite step ...")
     sidelobe_ratio: float = _f(0.5, 0.0, 1.0, "... and below this share of its step is its side lobe")
     max_run_samples: int = _f(6, 1, 400, "a run reaches this far from its core sample (bounds the lag)")
+    double_step_m: float = _f(0.0, 0.0, 50.0, "a run moving this far across is two lane changes (0: never)")
     max_heading_change_deg: float = _f(20.0, 0.0, 180.0, "no lane change across a turn or bend")
     min_speed_mps: float = _f(3.0, 0.0, 50.0, "no lane change below this speed")
     error_inflation: float = _f(0.75, 0.01, 100.0, "std of the step over its modelled std (what the "
@@ -168,6 +169,13 @@ def profile_from_dict(data: dict, text: str = "", source: str = "<dict>") -> Pro
     if lc.z_off > lc.z_on:
         raise ConfigError(source, line_of(text, "lane_change", key="z_off"), "lane_change.z_off",
                           f"{lc.z_off} must not exceed lane_change.z_on={lc.z_on}")
+    half = lc.window_samples // 2
+    if lc.gap_samples + lc.side_samples - 1 > half or lc.exclude_samples > half:
+        reach = lc.gap_samples + lc.side_samples - 1
+        raise ConfigError(source, line_of(text, "lane_change", key="window_samples"),
+                          "lane_change.window_samples", f"{lc.window_samples}: half of it must reach "
+                          f"gap_samples + side_samples - 1 = {reach} and exclude_samples = "
+                          f"{lc.exclude_samples}")
     return Profile(name=data["name"], method=data["method"], description=desc, **sections)
 
 

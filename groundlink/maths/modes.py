@@ -26,8 +26,9 @@ derivatives of the cubic fit and the profile's fallback standard deviations). In
   least ``min_step_m`` and ``z_on`` standard deviations to enter, ``z_off`` to stay (hysteresis,
   at most ``max_run_samples`` from the strongest evidence), side lobes of an opposite step refused
   (``sidelobe_samples``, ``sidelobe_ratio``; :func:`lane_change_runs`), with no turn in the window,
-  no bend (``max_heading_change_deg``) and speed above ``min_speed_mps``; 2 is a step to the left of
-  travel (counter-clockwise), 7 to the right;
+  no bend (``max_heading_change_deg``) and speed above ``min_speed_mps``; a run that moves
+  ``double_step_m`` or more across is two lane changes (:func:`split_double_runs`); 2 is a step to the
+  left of travel (counter-clockwise), 7 to the right;
 - else forward modes from the *significant* forward acceleration over ``forward.window_samples``
   (|a_f| > max(deadband, sigma * std)): + then - is 6, - then + is 3, only + or none is 4
   ("ahead": the paper has no steady mode), only - is 5.
@@ -221,7 +222,8 @@ def decision_lag_samples(profile) -> int:
     if profile.method == "paper":
         return 0
     lc = profile.lane_change
-    return lc.window_samples // 2 + lc.max_run_samples + max(lc.max_run_samples, lc.sidelobe_samples)
+    return lc.window_samples // 2 + 2 * lc.max_run_samples + max(lc.max_run_samples, lc.sidelobe_samples,
+                                                                   lc.side_samples)
 
 
 def lane_change_runs(step_m: np.ndarray, z: np.ndarray, gate: np.ndarray, min_step_m: float, z_on: float,
@@ -262,6 +264,40 @@ def lane_change_runs(step_m: np.ndarray, z: np.ndarray, gate: np.ndarray, min_st
         while b + 1 < min(K, k + r + 1) and keep[b + 1] and s[b + 1] == sgn and out[b + 1] != -sgn:
             b += 1
         out[a : b + 1] = sgn
+    return out
+
+
+def split_double_runs(lane: np.ndarray, xy: np.ndarray, half: int, side: int, double_step_m: float,
+                      min_samples: int = 4) -> np.ndarray:
+    """Split a lane-change run that moves two lanes into two lane changes ((K,) copy of ``lane``).
+
+    Two lane changes the same way in a row (a weave's return and its change to the other side, 3.5 s
+    apart) make one run of steps. Its lateral displacement ``D`` is taken across the whole run: the mean
+    of the ``side`` samples after its end less the mean of the ``side`` samples before its start, on the
+    left normal of the road chord ``p[m + half] - p[m - half]`` about its middle sample m. A run of at
+    least ``min_samples`` with ``|D| >= double_step_m`` (0: never) moving its own way is two lane
+    changes: its middle sample is cleared, leaving two runs.
+    """
+    out = lane.copy()
+    if double_step_m <= 0.0:
+        return out
+    p = np.asarray(xy, float)
+    K = out.shape[0]
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], out, [0]])) != 0)
+    for a, b in zip(edges[:-1], edges[1:], strict=True):  # run [a, b)
+        sgn = int(out[a])
+        if sgn == 0 or b - a < min_samples or a - side < 0 or b + side > K:
+            continue
+        m = (a + b - 1) // 2
+        lo, hi = max(0, m - half), min(K - 1, m + half)
+        chord = p[hi] - p[lo]
+        nc = np.linalg.norm(chord)
+        if nc < 1e-6:
+            continue
+        nrm = np.array([-chord[1], chord[0]]) / nc
+        d = float((p[b : b + side].mean(axis=0) - p[a - side : a].mean(axis=0)) @ nrm)
+        if d * sgn >= double_step_m:
+            out[m] = 0
     return out
 
 
@@ -310,8 +346,7 @@ def _classify_significance(t, p, profile, states, covs) -> np.ndarray:
     lc = profile.lane_change
     half = lc.window_samples // 2
     dt = float(np.median(np.diff(t))) if K > 1 else 0.5
-    ev = lateral_steps(p, Pp, half, min(lc.exclude_samples, half), lc.gap_samples,
-                       min(lc.side_samples, half - lc.gap_samples + 1), lc.error_inflation,
+    ev = lateral_steps(p, Pp, half, lc.exclude_samples, lc.gap_samples, lc.side_samples, lc.error_inflation,
                        lc.position_sigma_m, Pv if covs is not None else None, lc.error_correlation_s, dt)
     # turns first: a lane change is not looked for in a window that holds a turn
     tn = profile.turn
@@ -332,6 +367,7 @@ def _classify_significance(t, p, profile, states, covs) -> np.ndarray:
     gate = straight & (min_speed_lc >= lc.min_speed_mps) & ~turn_near & (span <= K)
     lane = lane_change_runs(ev.step_m, ev.z, gate, lc.min_step_m, lc.z_on, lc.z_off, lc.sidelobe_samples,
                             lc.sidelobe_ratio, lc.max_run_samples)
+    lane = split_double_runs(lane, p, half, lc.side_samples, lc.double_step_m)
     modes[lane > 0] = LEFT_LANE_CHANGE
     modes[lane < 0] = RIGHT_LANE_CHANGE
 

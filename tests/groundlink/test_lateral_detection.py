@@ -98,3 +98,34 @@ def test_normal_traffic_raises_no_worrying_alert(noise_scale):
         lab = truths[i].labels
         changes += int(np.isin(lab, ["lane_change_left", "lane_change_right"]).any())
     assert changes >= 2  # the drives do hold ordinary lane changes
+
+
+def test_a_two_lane_run_is_split_into_two_lane_changes():
+    """The weave's return and its change to the other side, 3.5 s apart, make one run of right steps;
+    it moves ~7 m across, so it is two lane changes (split_double_runs), and the weave counts four."""
+    from groundlink.maths.modes import split_double_runs
+
+    t = np.arange(0.0, 60.0, 0.5)
+    u, nrm = np.array([np.cos(0.4), np.sin(0.4)]), np.array([-np.sin(0.4), np.cos(0.4)])
+    lateral = np.interp(t, [20, 22, 24, 26, 29.5, 31.5, 33.5, 35.5], [0, 3.5, 3.5, 0, 0, -3.5, -3.5, 0])
+    xy = 12.0 * t[:, None] * u + lateral[:, None] * nrm
+    lane = np.zeros(t.size, dtype=np.int8)
+    lane[(t >= 20) & (t <= 22)] = 1
+    lane[(t >= 24) & (t <= 31.5)] = -1  # the merged run
+    lane[(t >= 33.5) & (t <= 35.5)] = 1
+    split = split_double_runs(lane, xy, 24, 3, 5.5)
+    assert events(split, -1) == 2 and events(split, 1) == 2 and (split != lane).sum() == 1
+    assert (split_double_runs(lane, xy, 24, 3, 0.0) == lane).all()  # 0: never
+    one_lane = lane.copy()
+    one_lane[(t >= 24) & (t <= 31.5)] = 0
+    one_lane[(t >= 24) & (t <= 26)] = -1  # a single lane's move is left alone
+    assert (split_double_runs(one_lane, xy, 24, 3, 5.5) == one_lane).all()
+
+
+def test_a_lateral_window_too_short_for_its_step_is_refused():
+    from groundlink.profile import parse_profile
+    from groundlink.toml_lines import ConfigError
+
+    text = 'name = "x"\nmethod = "significance"\n\n[lane_change]\nwindow_samples = 7\nside_samples = 3\n'
+    with pytest.raises(ConfigError, match=r"lane_change.window_samples.*7.*side_samples - 1 = 4"):
+        parse_profile(text, "x.toml")
