@@ -16,7 +16,7 @@ of a lane change sits on the samples of the change itself):
 
   S > 0 is a step to the left. A lone lane change centred on k gives ``S ~ w (1 - d_near / d_far)`` (w
   the lane, d the distances between the group centres: the road line tilts by the change itself);
-  with the default spans (``half = 16``, ``exclude = 4``, ``gap = 2``, ``side = 3``) ``S ~ 0.7 w``.
+  with the default spans (``half = 24``, ``exclude = 4``, ``gap = 2``, ``side = 3``) ``S ~ 0.8 w``.
 - its significance ``z = S / (c sigma m(tau))``: ``sigma`` the lateral std of the samples (``n^T P n``
   from the smoothed covariances, mean over the step's samples); ``m(tau) = sqrt(g^T R g)`` the std of
   the difference of the two side means (weights g, +-1/side) for unit sigma under the error correlation

@@ -222,8 +222,11 @@ def decision_lag_samples(profile) -> int:
     if profile.method == "paper":
         return 0
     lc = profile.lane_change
-    return lc.window_samples // 2 + 2 * lc.max_run_samples + max(lc.max_run_samples, lc.sidelobe_samples,
-                                                                   lc.side_samples)
+    # a run holding k starts at a core sample within max_run of k, whose side-lobe test looks
+    # max(max_run, sidelobe) further, and ends within max_run of it (its two-lane test reads side more);
+    # each step reads half a lateral window ahead
+    r = lc.max_run_samples
+    return lc.window_samples // 2 + r + max(r + 1, lc.sidelobe_samples, r + lc.side_samples)
 
 
 def lane_change_runs(step_m: np.ndarray, z: np.ndarray, gate: np.ndarray, min_step_m: float, z_on: float,
