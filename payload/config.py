@@ -18,10 +18,11 @@ refused (a misspelt field would otherwise be silently ignored). A refusal is a :
 (a ValueError) reading ``"<section>.<field>: <value>: <reason>"``, e.g.
 ``"uav.id: 0: must be an integer in 1..64"``.
 
-Room for issue 7 (signing, TLS): MAVLink signing will be a ``[mavlink.signing]`` table (key file,
-link id) and Zenoh TLS a ``[zenoh.tls]`` table (CA, certificate, key files) mapped onto
-``ZenohSettings.extra``; both are refused as unknown today, so a config written for a later version
-never runs unsigned by mistake.
+MAVLink 2 signing (issue 7) is the ``mavlink.signing_*`` fields
+(:meth:`MavlinkSection.signing_settings`; the key file must be readable by its owner only).
+Room for issue 7 (TLS): Zenoh TLS a ``[zenoh.tls]`` table (CA, certificate, key files) mapped onto
+``ZenohSettings.extra``; refused as unknown today, so a config written for a later version never
+runs unauthenticated by mistake.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from payload.adapters.mavlink_link import parse_url
+from payload.adapters.mavlink_signing import SigningSettings
 from payload.adapters.zenoh_bus import MODES, ZenohSettings, check_endpoint
 from payload.keys import MAX_UAV_ID, MIN_UAV_ID, KeySpaceError, swarm_prefix
 from payload.maths.measurement import METHODS
@@ -168,9 +170,21 @@ class MavlinkSection:
     statustext_interval_s: float = 10.0
     clock: str = "system_time"
     position_source: str = "global"
+    signing_enabled: bool = False
+    signing_key_file: str = ""
+    signing_allow_unsigned: bool = False
+    signing_link_id: int = 0
 
     def __post_init__(self) -> None:
         parse_mavlink_url(self.url)
+        _bool("mavlink.signing_enabled", self.signing_enabled)
+        _bool("mavlink.signing_allow_unsigned", self.signing_allow_unsigned)
+        _str("mavlink.signing_key_file", self.signing_key_file)
+        _number("mavlink.signing_link_id", self.signing_link_id, 0, 255, integer=True)
+        if self.signing_enabled:
+            if not self.signing_key_file:
+                raise ConfigError("mavlink.signing_key_file", "", "required when signing_enabled is true")
+            self.signing_settings()  # the key file is checked at start (and by --check)
         _choice("mavlink.clock", self.clock, CLOCKS)
         _choice("mavlink.position_source", self.position_source, POSITION_SOURCES)
         _number("mavlink.baud", self.baud, 300, 4_000_000, integer=True)
@@ -189,6 +203,22 @@ class MavlinkSection:
     def endpoint(self) -> tuple[str, str, int | None]:
         """:func:`parse_mavlink_url` of ``url``: (kind, address, baud)."""
         return parse_mavlink_url(self.url)
+
+    def signing_settings(self) -> SigningSettings | None:
+        """The link's MAVLink 2 signing (payload.adapters.mavlink_signing), None when not enabled.
+
+        Raises:
+            ConfigError: ``mavlink.signing_key_file`` unreadable, readable by group or others, or
+                not 32 raw bytes / 64 hex characters.
+        """
+        if not self.signing_enabled:
+            return None
+        try:
+            return SigningSettings.from_file(
+                self.signing_key_file, self.signing_link_id, self.signing_allow_unsigned
+            )
+        except ValueError as exc:
+            raise ConfigError("mavlink.signing_key_file", self.signing_key_file, str(exc)) from None
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ import contextlib
 import socket
 from collections.abc import Callable
 
+from payload.adapters.mavlink_signing import SigningGate, SigningSettings, apply_signing
 from sitl._mavlink2 import mavlink
 from sitl.streams import StreamSchedule
 
@@ -38,6 +39,8 @@ class Link:
 
     ``channel`` is the ArduPilot serial channel it stands for (0 TCP, 1 udpout, 2 udpin);
     ``enabled`` False holds its output (the udpout link until a TCP client appears, if configured).
+    With ``signing`` its frames are signed (link id = ``signing.link_id``) and frames failing the
+    signature check are refused unless allowed, counted by ``signing_gate`` (BAD_DATA: malformed too).
     """
 
     def __init__(
@@ -48,12 +51,19 @@ class Link:
         compid: int,
         send: Callable[[bytes], None],
         schedule: StreamSchedule,
+        signing: SigningSettings | None = None,
+        signing_gate: SigningGate | None = None,
     ):
         self.name = name
         self.channel = channel
         self.schedule = schedule
         self.mav = mavlink.MAVLink(_Sink(send), srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
+        if signing_gate is None:
+            signing_gate = SigningGate(signing.allow_unsigned if signing is not None else False)
+        self.signing_gate = signing_gate  # counts refused (or allowed) unsigned / bad-signature frames
+        if signing is not None:  # MAVLink 2 signing as ArduPilot does it per channel
+            apply_signing(self.mav, signing, self.signing_gate)
         self.enabled = True
         self.closed = False
         self.frames_received = 0

@@ -16,11 +16,14 @@ Typical use::
 
 Received frames that fail to parse are counted (``stats['frames_malformed']``) and dropped; an
 exception while handling a message is counted (``stats['handler_errors']``) and logged, never fatal.
+With ``VehicleConfig.signing_key`` every link signs (link id = its channel) and refuses unsigned,
+wrongly signed and replayed frames, counted in ``signing_gate`` (``signing_refused_<kind>``).
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import selectors
@@ -32,6 +35,7 @@ from typing import Protocol
 
 import numpy as np
 
+from payload.adapters.mavlink_signing import SigningGate, SigningSettings
 from sitl._mavlink2 import mavlink
 from sitl.clock import SimClock
 from sitl.commands import CommandHandler, CommandRequest
@@ -94,6 +98,12 @@ class Vehicle:
             "commands": 0,
             "tcp_clients": 0,
         }
+        self._signing = (
+            None
+            if config.signing_key is None
+            else SigningSettings(config.signing_key, 0, config.signing_allow_unsigned)
+        )
+        self.signing_gate = SigningGate(config.signing_allow_unsigned)  # every link's refusals
         self.commands_log: deque[tuple[float, int, int]] = deque(maxlen=1000)  # (t_s, command, result)
         self._lock = threading.Lock()
         self._state: VehicleState | None = None
@@ -263,6 +273,8 @@ class Vehicle:
             self.config.compid,
             send,
             self._new_schedule(channel, self.clock.now_s()),
+            None if self._signing is None else dataclasses.replace(self._signing, link_id=channel),
+            self.signing_gate,
         )
         with self._lock:
             self._links.append(link)

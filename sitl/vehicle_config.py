@@ -60,7 +60,10 @@ class VehicleConfig:
     by SET_MESSAGE_INTERVAL (0 disables); ``sr_rates_hz`` ArduPilot group ('EXT_STAT', 'POSITION',
     'EXTRA1', 'EXTRA2', 'EXTRA3', ...) -> Hz, the SRn_* defaults of every channel (0 = the stock
     "streams off until asked"); ``heartbeat_hz``; ``statustext_jsonl`` file to append received
-    STATUSTEXTs to; ``statustext_timeout_s`` chunk reassembly time-out (wall seconds).
+    STATUSTEXTs to; ``statustext_timeout_s`` chunk reassembly time-out (wall seconds);
+    ``signing_key`` the 32-byte MAVLink 2 signing secret key (None = no signing, as ArduPilot with
+    no key set up): with a key every frame sent is signed and, unless ``signing_allow_unsigned``,
+    frames unsigned, wrongly signed or replayed are refused and counted (ArduPilot behaviour).
     """
 
     instance: int = 0
@@ -82,6 +85,8 @@ class VehicleConfig:
     heartbeat_hz: float = 1.0
     statustext_jsonl: str | Path | None = None
     statustext_timeout_s: float = 1.0
+    signing_key: bytes | None = None
+    signing_allow_unsigned: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.instance, int) or not 0 <= self.instance <= 250:
@@ -119,6 +124,9 @@ class VehicleConfig:
                 raise ValueError(f"sr_rates_hz[{group!r}]={hz!r}: must be a finite rate >= 0 Hz")
         if not math.isfinite(self.heartbeat_hz) or self.heartbeat_hz <= 0:
             raise ValueError(f"heartbeat_hz={self.heartbeat_hz!r}: must be a finite rate > 0 Hz")
+        key = self.signing_key
+        if key is not None and (not isinstance(key, bytes) or len(key) != 32):
+            raise ValueError("signing_key: must be 32 bytes (a MAVLink 2 signing secret key) or None")
         if not self.statustext_timeout_s > 0:
             raise ValueError(f"statustext_timeout_s={self.statustext_timeout_s!r}: must be > 0 s")
 

@@ -59,6 +59,7 @@ from types import MappingProxyType
 import numpy as np
 
 from payload._mavlink2 import mavlink, mavutil
+from payload.adapters.mavlink_signing import SigningGate, SigningSettings, apply_signing
 from payload.adapters.timesync import ClockMapper
 from payload.maths.frames import euler_to_quaternion
 from payload.pose_buffer import PoseBuffer
@@ -145,14 +146,21 @@ def parse_url(url: str) -> tuple[str, str, int | None]:
 
 
 def open_connection(
-    url: str, source_system: int, source_component: int, baud: int = 57600, udp_timeout_s: float = 0.0
+    url: str,
+    source_system: int,
+    source_component: int,
+    baud: int = 57600,
+    udp_timeout_s: float = 0.0,
+    signing: SigningSettings | None = None,
+    gate: SigningGate | None = None,
 ):
     """Open one MAVLink 2 connection (a pymavlink ``mavfile``) from our identity.
 
-    The single place every (re)connection is made: MAVLink 2 message signing (issue 7) is to be set
-    up here, ``conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=..., link_id=...)``
-    with the key read from a file that is not world-readable, so that a re-connected link is signed
-    too. TCP is tried once (no blocking retries); mavutil's own auto-reconnect is off, the link
+    The single place every (re)connection is made, so a re-connected link is signed too: with
+    ``signing`` (payload.adapters.mavlink_signing; key from a file readable by its owner only) every
+    outgoing frame is signed, and incoming frames unsigned, wrongly signed or replayed are refused
+    (unless ``signing.allow_unsigned``) and counted by ``gate`` (a new :class:`SigningGate` if None).
+    TCP is tried once (no blocking retries); mavutil's own auto-reconnect is off, the link
     re-connects by itself.
 
     Raises:
@@ -161,12 +169,16 @@ def open_connection(
     kind, address, url_baud = parse_url(url)
     common = dict(source_system=source_system, source_component=source_component, autoreconnect=False)
     if kind == "tcp":
-        return mavutil.mavlink_connection("tcp:" + address, retries=1, **common)
-    if kind == "udpin":
-        return mavutil.mavlink_connection("udpin:" + address, udp_timeout=udp_timeout_s, **common)
-    if kind == "udpout":
-        return mavutil.mavlink_connection("udpout:" + address, **common)
-    return mavutil.mavlink_connection(address, baud=url_baud or baud, **common)
+        conn = mavutil.mavlink_connection("tcp:" + address, retries=1, **common)
+    elif kind == "udpin":
+        conn = mavutil.mavlink_connection("udpin:" + address, udp_timeout=udp_timeout_s, **common)
+    elif kind == "udpout":
+        conn = mavutil.mavlink_connection("udpout:" + address, **common)
+    else:
+        conn = mavutil.mavlink_connection(address, baud=url_baud or baud, **common)
+    if signing is not None:
+        apply_signing(conn.mav, signing, gate if gate is not None else SigningGate(signing.allow_unsigned))
+    return conn
 
 
 def chunk_statustext(text: str, max_chunks: int) -> tuple[list[bytes], bool]:
@@ -208,7 +220,8 @@ class MavlinkLinkConfig:
     swarm origin); ``timesync_interval_s`` between TIMESYNC requests (None = none; needed for a
     ``"timesync"`` clock mapper); ``gimbal_component`` whose GIMBAL_DEVICE_ATTITUDE_STATUS is used
     (None = the autopilot's, which ArduPilot uses; another component stamps with its own clock) and
-    ``gimbal_device_id`` (None = any).
+    ``gimbal_device_id`` (None = any); ``signing`` MAVLink 2 signing of the link (None = unsigned;
+    payload.adapters.mavlink_signing).
     """
 
     url: str
@@ -231,9 +244,12 @@ class MavlinkLinkConfig:
     timesync_interval_s: float | None = None
     gimbal_component: int | None = None
     gimbal_device_id: int | None = None
+    signing: SigningSettings | None = None
 
     def __post_init__(self) -> None:
         parse_url(self.url)
+        if self.signing is not None and not isinstance(self.signing, SigningSettings):
+            raise ValueError(f"signing={type(self.signing).__name__}: must be a SigningSettings or None")
         if not isinstance(self.baud, int) or self.baud <= 0:
             raise ValueError(f"baud={self.baud!r}: must be a positive integer")
         for name in ("system_id", "provisional_system_id"):
@@ -368,6 +384,7 @@ class MavlinkLink:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._poll_lock = threading.Lock()
+        self.signing_gate = SigningGate(config.signing.allow_unsigned if config.signing else False)
 
     # --- lifecycle -----------------------------------------------------------------------------
     @property
@@ -442,7 +459,13 @@ class MavlinkLink:
         self.counters["connect_attempts"] += 1
         try:
             conn = open_connection(
-                cfg.url, self._our_sysid(), cfg.component_id, cfg.baud, cfg.heartbeat_timeout_s
+                cfg.url,
+                self._our_sysid(),
+                cfg.component_id,
+                cfg.baud,
+                cfg.heartbeat_timeout_s,
+                signing=cfg.signing,
+                gate=self.signing_gate,
             )
         except (OSError, ImportError) as exc:  # ImportError: pyserial missing for a serial URL
             self.counters["connect_failures"] += 1
@@ -546,6 +569,8 @@ class MavlinkLink:
             if self._feed_parser is None:
                 self._feed_parser = mavlink.MAVLink(None)
                 self._feed_parser.robust_parsing = True
+                if self.config.signing is not None:
+                    apply_signing(self._feed_parser, self.config.signing, self.signing_gate)
             try:
                 msgs = self._feed_parser.parse_buffer(bytes(data)) or []
             except Exception:  # noqa: BLE001 -- pymavlink raises on some malformed input
@@ -935,9 +960,12 @@ class MavlinkLink:
         pose_refused_bad_time, pose_cleared, position_samples, attitude_samples, gimbal_samples,
         <stream>_refused_<reason> (pose_buffer reasons), system_time_refused_<reason>,
         timesync_sent, timesync_refused_<reason>, statustext_queued / _sent / _frames_sent /
-        _dropped / _truncated."""
+        _dropped / _truncated; with signing, signing_refused_bad_signature (wrong key or replayed)
+        and signing_refused_unsigned (or signing_accepted_* when unsigned frames are allowed); a
+        refused frame is also one of frames_bad."""
         with self._poll_lock, self._text_lock:
             out = dict(self.counters)
+        out.update(self.signing_gate.snapshot())
         conn = self._conn
         if conn is not None:
             out["packets_lost"] = out.get("packets_lost", 0) + max(0, getattr(conn, "mav_loss", 0))

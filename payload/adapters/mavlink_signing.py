@@ -1,0 +1,159 @@
+"""MAVLink 2 message signing: the secret key file, the signing set-up of a link, the refusal counters.
+
+MAVLink 2 signing (the MAVLink "Message Signing" specification, pymavlink ``MAVLinkSigning``): each
+frame carries a link id, a 48-bit timestamp (10 us units since 2015-01-01 00:00 UTC, strictly
+increasing per (link id, system, component) stream) and the first 6 bytes of
+SHA-256(key + header + payload + CRC + link id + timestamp). pymavlink checks each signed frame;
+a frame whose timestamp is not newer than the last one of its stream (a replay) or whose signature
+does not match (another key) is a bad signature. Frames that fail, and unsigned frames, go to the
+``allow_unsigned_callback``: :class:`SigningGate` is that callback; it refuses them unless
+``allow_unsigned`` and counts them (``signing_refused_bad_signature`` -- wrong key or replayed --
+and ``signing_refused_unsigned``). A refused frame becomes pymavlink's BAD_DATA ("Invalid signature").
+
+The key: 32 bytes, in a file of exactly 32 raw bytes or 64 hex characters (white space around them
+ignored), readable by its owner only (mode 0600 or 0400): :func:`load_key` refuses anything else
+with the file, its mode or length and the reason. The same 32 bytes go into the autopilot
+(ArduPilot: MAVProxy ``signing setup``, which stores SHA-256 of its pass phrase; PX4: the
+``/mavlink/mavlink-key`` file on the SD card) and into the ground station (README "MAVLink signing").
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = [
+    "KEY_LEN",
+    "SIGNING_EPOCH_UNIX_S",
+    "SigningGate",
+    "SigningSettings",
+    "apply_signing",
+    "load_key",
+    "signing_timestamp",
+]
+
+KEY_LEN = 32
+SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 00:00:00 UTC, the MAVLink signing epoch
+
+
+def load_key(path: str | os.PathLike, field_name: str = "key_file") -> bytes:
+    """The 32-byte secret key in ``path`` (32 raw bytes or 64 hex characters).
+
+    Raises:
+        ValueError: the file is missing, group- or world-accessible (mode & 0o077), or not 32 raw
+            bytes / 64 hex characters; the message names the field, the file, its mode or length.
+    """
+    p = Path(path)
+    try:
+        st = p.stat()
+    except OSError as exc:
+        raise ValueError(
+            f"{field_name}={str(p)!r}: cannot read the signing key file: {exc.strerror}"
+        ) from None
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"{field_name}={str(p)!r}: the signing key must be a regular file")
+    mode = stat.S_IMODE(st.st_mode)
+    if mode & 0o077:
+        raise ValueError(
+            f"{field_name}={str(p)!r}: mode {mode:04o} lets group or others read the signing key; "
+            f"it must be readable by its owner only (chmod 600 {p})"
+        )
+    raw = p.read_bytes()
+    if len(raw) == KEY_LEN:
+        return raw
+    text = raw.strip()
+    if len(text) == 2 * KEY_LEN:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    raise ValueError(
+        f"{field_name}={str(p)!r}: {len(raw)} bytes; a signing key file holds exactly {KEY_LEN} raw bytes "
+        f"or {2 * KEY_LEN} hex characters"
+    )
+
+
+def signing_timestamp(unix_s: float | None = None) -> int:
+    """MAVLink signing timestamp of ``unix_s`` (default now): 10 us units since 2015-01-01 UTC."""
+    t = time.time() if unix_s is None else unix_s
+    return int(max(t - SIGNING_EPOCH_UNIX_S, 0.0) * 100_000)
+
+
+@dataclass(frozen=True)
+class SigningSettings:
+    """One link's signing: ``key`` (32 bytes), ``link_id`` 0..255 of our outgoing frames,
+    ``allow_unsigned`` (accept, still counting, frames unsigned or with a bad signature)."""
+
+    key: bytes
+    link_id: int = 0
+    allow_unsigned: bool = False
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.key, bytes) or len(self.key) != KEY_LEN:
+            n = len(self.key) if isinstance(self.key, bytes) else type(self.key).__name__
+            raise ValueError(f"key: {n}: a MAVLink signing key is exactly {KEY_LEN} bytes")
+        if (
+            isinstance(self.link_id, bool)
+            or not isinstance(self.link_id, int)
+            or not 0 <= self.link_id <= 255
+        ):
+            raise ValueError(f"link_id={self.link_id!r}: must be an integer 0..255")
+
+    @classmethod
+    def from_file(
+        cls,
+        path: str | os.PathLike,
+        link_id: int = 0,
+        allow_unsigned: bool = False,
+        field_name: str = "key_file",
+    ) -> SigningSettings:
+        """Settings with the key of :func:`load_key` (its errors name ``field_name``)."""
+        return cls(load_key(path, field_name), link_id, allow_unsigned)
+
+
+class SigningGate:
+    """pymavlink's ``allow_unsigned_callback(mav, msg_id) -> bool``: called for each frame that is
+    unsigned or failed its signature check (wrong key, or a timestamp not newer than its stream's:
+    a replay). Refuses (False) unless ``allow_unsigned``; counts ``signing_refused_<kind>`` or
+    ``signing_accepted_<kind>``, kind ``bad_signature`` or ``unsigned`` (told apart by pymavlink's
+    ``badsig_count`` moving since the previous call)."""
+
+    def __init__(self, allow_unsigned: bool = False):
+        self.allow_unsigned = bool(allow_unsigned)
+        self.counts: Counter[str] = Counter()
+        self._lock = threading.Lock()
+        self._badsig_seen: dict[int, int] = {}
+
+    def __call__(self, mav, msg_id: int) -> bool:
+        bad = int(mav.signing.badsig_count)
+        with self._lock:
+            kind = "bad_signature" if bad != self._badsig_seen.get(id(mav), 0) else "unsigned"
+            self._badsig_seen[id(mav)] = bad
+            self.counts[f"signing_{'accepted' if self.allow_unsigned else 'refused'}_{kind}"] += 1
+        return self.allow_unsigned
+
+    def snapshot(self) -> dict[str, int]:
+        """A copy of the counts."""
+        with self._lock:
+            return dict(self.counts)
+
+
+def apply_signing(
+    mav, settings: SigningSettings, gate: SigningGate, initial_timestamp: int | None = None
+) -> None:
+    """Sign ``mav``'s (a pymavlink ``MAVLink``) outgoing frames and check incoming ones with
+    ``settings``; ``gate`` decides on and counts the frames that fail. The timestamp starts at
+    ``initial_timestamp`` (default now, :func:`signing_timestamp`) and only grows."""
+    s = mav.signing
+    s.secret_key = settings.key
+    s.link_id = settings.link_id
+    s.sign_outgoing = True
+    s.allow_unsigned_callback = gate
+    s.timestamp = max(
+        int(s.timestamp), signing_timestamp() if initial_timestamp is None else initial_timestamp
+    )
