@@ -34,6 +34,7 @@ from groundlink.adapters.mavlink_out import MavlinkOutConfig, UavEndpoint
 from groundlink.behaviours import load_library
 from groundlink.chain import LiveConfig
 from groundlink.profile import load_profile
+from payload.adapters.mavlink_signing import SigningSettings
 from payload.config import ConfigError, OriginSection, ZenohSection
 from payload.keys import KeySpaceError, swarm_prefix
 
@@ -119,8 +120,11 @@ class MavlinkSection:
 
     ``gcs_urls``: ground control station links (``udpout:HOST:PORT``, ``udpin:HOST:PORT``,
     ``tcp:HOST:PORT``); ``uavs``: one table per UAV ``{sysid, url, compid = 1}`` (``sysid`` = the
-    UAV's payload ``uav.id``); ``roi``: point the gimbal of the UAV that sees a vehicle of level
-    ``roi_level`` or above at it.
+    UAV's payload ``uav.id``; optional ``signing_key_file`` and ``signing_link_id``: that link's
+    MAVLink 2 signing key); ``roi``: point the gimbal of the UAV that sees a vehicle of level
+    ``roi_level`` or above at it; ``gcs_signing_key_file`` (empty: unsigned) and
+    ``gcs_signing_link_id``: signing of the GCS links; ``signing_allow_unsigned``: accept (counted)
+    unsigned or badly signed frames on signed links (payload.adapters.mavlink_signing).
     """
 
     gcs_urls: tuple[str, ...] = ()
@@ -132,8 +136,16 @@ class MavlinkSection:
     roi_level: str = "worrying"
     roi_attempts: int = 3
     roi_ack_timeout_s: float = 1.0
+    gcs_signing_key_file: str = ""
+    gcs_signing_link_id: int = 0
+    signing_allow_unsigned: bool = False
 
     def __post_init__(self) -> None:
+        _bool("mavlink.signing_allow_unsigned", self.signing_allow_unsigned)
+        _str("mavlink.gcs_signing_key_file", self.gcs_signing_key_file)
+        _set_number(self, "mavlink", "gcs_signing_link_id", 0, 255, integer=True)
+        object.__setattr__(self, "_gcs_signing", self._signing(
+            "mavlink.gcs_signing_key_file", self.gcs_signing_key_file, self.gcs_signing_link_id))
         if isinstance(self.gcs_urls, str) or not isinstance(self.gcs_urls, list | tuple):
             why = "must be a list of URLs like 'udpout:127.0.0.1:14550'"
             raise ConfigError("mavlink.gcs_urls", self.gcs_urls, why)
@@ -145,7 +157,7 @@ class MavlinkSection:
                     raise
                 raise ConfigError(f"mavlink.gcs_urls[{i}]", url, _reason(exc)) from None
         object.__setattr__(self, "gcs_urls", tuple(self.gcs_urls))
-        object.__setattr__(self, "uavs", tuple(self._uav(i, u) for i, u in enumerate(self.uavs)))
+        object.__setattr__(self, "uavs", tuple(self._uav(i, u, self) for i, u in enumerate(self.uavs)))
         _bool("mavlink.roi", self.roi)
         if self.roi_level not in ROI_LEVELS:
             raise ConfigError("mavlink.roi_level", self.roi_level, f"must be one of {', '.join(ROI_LEVELS)}")
@@ -160,23 +172,35 @@ class MavlinkSection:
             value = getattr(self, name, None) if hasattr(self, name) else None
             raise ConfigError(f"mavlink.{name}", value, _reason(exc)) from None
 
+    def _signing(self, where: str, key_file: str, link_id: int) -> SigningSettings | None:
+        """A link's signing from its key file (None when empty); a ConfigError naming ``where``."""
+        if not key_file:
+            return None
+        try:
+            return SigningSettings.from_file(key_file, link_id, self.signing_allow_unsigned, field_name=where)
+        except ValueError as exc:
+            raise ConfigError(where, key_file, _reason(exc)) from None
+
     @staticmethod
-    def _uav(i: int, u: object) -> UavEndpoint:
+    def _uav(i: int, u: object, section: MavlinkSection) -> UavEndpoint:
         if isinstance(u, UavEndpoint):
             return u
         where = f"mavlink.uavs[{i}]"
         if not isinstance(u, Mapping):
             raise ConfigError(where, u, "must be a table {sysid = N, url = 'tcp:HOST:PORT'}")
-        unknown = set(u) - {"sysid", "url", "compid"}
+        unknown = set(u) - {"sysid", "url", "compid", "signing_key_file", "signing_link_id"}
         if unknown:
             raise ConfigError(f"{where}.{sorted(unknown)[0]}", u[sorted(unknown)[0]],
-                              "unknown field (known: compid, sysid, url)")
+                              "unknown field (known: compid, signing_key_file, signing_link_id, sysid, url)")
         for key in ("sysid", "url"):
             if key not in u:
                 raise ConfigError(f"{where}.{key}", None, "required (no default)")
+        key_file = _str(f"{where}.signing_key_file", u.get("signing_key_file", ""))
+        link_id = _number(f"{where}.signing_link_id", u.get("signing_link_id", 0), 0, 255, integer=True)
+        signing = section._signing(f"{where}.signing_key_file", key_file, link_id)
         try:
             url = _str(f"{where}.url", u["url"])
-            return UavEndpoint(sysid=u["sysid"], url=url, compid=u.get("compid", 1))
+            return UavEndpoint(sysid=u["sysid"], url=url, compid=u.get("compid", 1), signing=signing)
         except ConfigError:
             raise
         except ValueError as exc:
@@ -189,7 +213,7 @@ class MavlinkSection:
         return MavlinkOutConfig(
             gcs_urls=self.gcs_urls, uavs=self.uavs, system_id=self.system_id, component_id=self.component_id,
             heartbeat_hz=self.heartbeat_hz, roi_enabled=self.roi, roi_attempts=self.roi_attempts,
-            roi_ack_timeout_s=self.roi_ack_timeout_s,
+            roi_ack_timeout_s=self.roi_ack_timeout_s, gcs_signing=self._gcs_signing,
         )
 
 

@@ -13,6 +13,9 @@ What it does with what it hears (:class:`ConsoleState`, filled by :class:`Mavlin
 - HEARTBEATs make the table of systems heard, each with its role (UAV autopilot: an autopilot
   other than MAV_AUTOPILOT_INVALID; ground link: ``--groundlink-sysid``, 250; payload: another
   MAV_TYPE_ONBOARD_CONTROLLER; GCS) and the age of its last heartbeat.
+- ``--signing-key-file FILE`` (MAVLink 2 signing, payload.adapters.mavlink_signing): our frames are
+  signed, and frames unsigned, wrongly signed or replayed are refused before any of the above and
+  counted (``listener.endpoint.stats['signing_refused_<kind>']``).
 
 Front ends:
 
@@ -45,6 +48,7 @@ import groundlink._mavlink2  # noqa: F401  -- MAVLink 2 before pymavlink
 from groundlink._mavlink2 import mavlink
 from groundlink.adapters.mavlink_links import Endpoint
 from groundlink.alerts import AssembledText, StatusTextAssembler, parse_alert_text, severity_name
+from payload.adapters.mavlink_signing import SigningSettings
 
 __all__ = ["ConsoleAlert", "ConsoleState", "HeardRow", "MavlinkListener", "format_plain", "main", "role_of"]
 
@@ -168,8 +172,9 @@ class MavlinkListener:
     """Listens on one MAVLink URL as a GCS (module doc), filling a :class:`ConsoleState`."""
 
     def __init__(self, url: str, state: ConsoleState, *, sysid: int = GCS_SYSID, compid: int = GCS_COMPID,
-                 heartbeat_hz: float = 1.0, reassembly_timeout_s: float = 1.0, on_new_system=None):
-        self.endpoint = Endpoint(url)
+                 heartbeat_hz: float = 1.0, reassembly_timeout_s: float = 1.0, on_new_system=None,
+                 signing: SigningSettings | None = None):
+        self.endpoint = Endpoint(url, signing=signing)  # signing: refuses unsigned/bad frames, counted
         self.state = state
         self._mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self._asm = StatusTextAssembler(reassembly_timeout_s)
@@ -287,6 +292,9 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--groundlink-sysid", type=int, default=GROUNDLINK_SYSID,
                    help=f"system id of the ground link, for the systems table ({GROUNDLINK_SYSID})")
     p.add_argument("--sysid", type=int, default=GCS_SYSID, help=f"the console's own system id ({GCS_SYSID})")
+    p.add_argument("--signing-key-file", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key (32 raw bytes or 64 hex, mode 0600): sign our frames and "
+                        "refuse (and count) unsigned, wrongly signed or replayed ones")
     return p
 
 
@@ -302,8 +310,11 @@ def main(argv: list[str] | None = None, parsed: argparse.Namespace | None = None
         print(f"console: heard {sysid}/{compid} ({row.role})", file=sys.stderr, flush=True)
 
     try:
+        signing = None
+        if getattr(args, "signing_key_file", None):
+            signing = SigningSettings.from_file(args.signing_key_file, field_name="--signing-key-file")
         listener = MavlinkListener(args.mavlink, state, sysid=args.sysid,
-                                   on_new_system=new_system if args.plain else None)
+                                   on_new_system=new_system if args.plain else None, signing=signing)
     except (ValueError, OSError) as exc:
         print(f"console: {exc}", file=sys.stderr)
         return 2

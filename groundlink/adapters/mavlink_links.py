@@ -12,6 +12,11 @@ Every socket is non-blocking: :meth:`Endpoint.write` either hands the frame to t
 to a bounded output buffer flushed by :meth:`Endpoint.service`) or refuses it at once with a reason, so
 the caller's loop never waits on the network. Received bytes are parsed by the endpoint's own pymavlink
 parser (robust parsing: garbage becomes BAD_DATA, counted, never raised).
+
+MAVLink 2 signing (issue 7, payload.adapters.mavlink_signing): an endpoint with ``signing`` signs every
+frame it writes with the link's own key (frames are packed once, unsigned, by the caller and signed
+here per link) and refuses received frames unsigned, wrongly signed or replayed, counted in ``stats``
+(``signing_refused_bad_signature``, ``signing_refused_unsigned``) as well as ``bad_data``.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ import groundlink._mavlink2  # noqa: F401  -- MAVLink 2 before pymavlink
 
 # isort: split
 from groundlink._mavlink2 import mavlink
+from payload.adapters.mavlink_signing import SigningGate, SigningSettings, apply_signing, sign_frame
 
 __all__ = ["SCHEMES", "Endpoint", "LinkUrl", "parse_mavlink_url"]
 
@@ -75,6 +81,7 @@ class Endpoint:
         retry_max_s: float = 5.0,
         max_buffer_bytes: int = 65536,
         clock=time.monotonic,
+        signing: SigningSettings | None = None,
     ):
         self.url = parse_mavlink_url(url)
         self.name = str(self.url)  # udpin:HOST:0 becomes udpin:HOST:<bound port> once bound
@@ -85,6 +92,10 @@ class Endpoint:
         self._clock = clock
         self._parser = mavlink.MAVLink(None)
         self._parser.robust_parsing = True
+        self.signing = signing
+        self.signing_gate = SigningGate(signing.allow_unsigned if signing is not None else False)
+        if signing is not None:
+            apply_signing(self._parser, signing, self.signing_gate)
         self.sock: socket.socket | None = None
         self.state = "down"  # tcp: down | connecting | up; udp: up once bound
         self.peers: dict[tuple[str, int], float] = {}
@@ -194,7 +205,10 @@ class Endpoint:
         del self._out[:n]
 
     def write(self, frame: bytes) -> tuple[bool, str]:
-        """Send one packed frame; (True, '') when handed on, else (False, reason). Never blocks."""
+        """Send one packed frame (signed here with a ``signing`` link's key); (True, '') when handed
+        on, else (False, reason). Never blocks."""
+        if self.signing is not None:
+            frame = sign_frame(frame, self._parser)
         if self.url.scheme == "tcp":
             if self.state != "up":
                 return False, f"tcp {self.state}" + (f" ({self.last_error})" if self.last_error else "")
@@ -254,6 +268,8 @@ class Endpoint:
                 else:
                     self.stats["frames_in"] += 1
                     out.append(m)
+        if self.signing is not None:
+            self.stats.update(self.signing_gate.snapshot())
         return out
 
     def close(self) -> None:

@@ -16,7 +16,8 @@ Adapter layer (pymavlink, MAVLink 2). Identity (DESIGN.md "MAVLink identities"):
 Alerts: :meth:`MavlinkOut.send_alert` sends the alert's text as STATUSTEXT (severity from its level,
 groundlink.alerts; chunked beyond 50 characters with a fresh non-zero id) on every link: the ground
 control station links (``gcs_urls``) and every UAV's autopilot link (``uavs``). The frames are packed
-once and written to each link, without waiting: a link that is down or full is reported in the
+once and written to each link (signed there with the link's own key when it has one: MAVLink 2
+signing, groundlink.adapters.mavlink_links), without waiting: a link that is down or full is reported in the
 :class:`~groundlink.alerts.SendResult`, never waited for.
 
 ROI (optional, ``roi_enabled``): :meth:`MavlinkOut.send_roi` tells one UAV's autopilot to point its
@@ -50,6 +51,7 @@ import groundlink._mavlink2  # noqa: F401  -- MAVLink 2 before pymavlink
 from groundlink._mavlink2 import mavlink
 from groundlink.adapters.mavlink_links import Endpoint, parse_mavlink_url
 from groundlink.alerts import SendResult, StatusTextIds, chunk_statustext, severity_of
+from payload.adapters.mavlink_signing import SigningSettings
 from payload.wire.alert import Alert
 
 __all__ = ["HeardSystem", "MavlinkOut", "MavlinkOutConfig", "RoiResult", "UavEndpoint"]
@@ -63,11 +65,13 @@ MAX_WAIT_S = 0.05  # longest select() of the service thread
 
 @dataclass(frozen=True)
 class UavEndpoint:
-    """One UAV's autopilot link: its MAVLink ``sysid``, autopilot ``compid`` (1) and ``url``."""
+    """One UAV's autopilot link: its MAVLink ``sysid``, autopilot ``compid`` (1) and ``url``;
+    ``signing`` the link's MAVLink 2 signing (its own key; None = unsigned)."""
 
     sysid: int
     url: str
     compid: int = 1
+    signing: SigningSettings | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.sysid, bool) or not isinstance(self.sysid, int) or not 1 <= self.sysid <= 254:
@@ -80,7 +84,8 @@ class UavEndpoint:
 @dataclass(frozen=True)
 class MavlinkOutConfig:
     """Links and identity (module doc). ``gcs_urls``: ground control station links; ``uavs``: one
-    :class:`UavEndpoint` per UAV; ``roi_enabled``: whether :meth:`MavlinkOut.send_roi` sends."""
+    :class:`UavEndpoint` per UAV; ``roi_enabled``: whether :meth:`MavlinkOut.send_roi` sends;
+    ``gcs_signing``: MAVLink 2 signing of the GCS links (None = unsigned)."""
 
     gcs_urls: tuple[str, ...] = ()
     uavs: tuple[UavEndpoint, ...] = ()
@@ -91,6 +96,7 @@ class MavlinkOutConfig:
     roi_attempts: int = 3
     roi_ack_timeout_s: float = 1.0
     udp_peer_timeout_s: float = 10.0
+    gcs_signing: SigningSettings | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "gcs_urls", tuple(self.gcs_urls))
@@ -176,8 +182,8 @@ class MavlinkOut:
             raise RuntimeError("MavlinkOut already started")
         kw = {"peer_timeout_s": self.config.udp_peer_timeout_s, "clock": self._clock}
         try:
-            self._gcs = [Endpoint(u, **kw) for u in self.config.gcs_urls]
-            self._uav = {u.sysid: Endpoint(u.url, **kw) for u in self.config.uavs}
+            self._gcs = [Endpoint(u, signing=self.config.gcs_signing, **kw) for u in self.config.gcs_urls]
+            self._uav = {u.sysid: Endpoint(u.url, signing=u.signing, **kw) for u in self.config.uavs}
         except Exception:
             self._close_links()
             raise
@@ -290,6 +296,11 @@ class MavlinkOut:
         """(sysid, compid) -> the last heartbeat heard from that component, on any link."""
         with self._lock:
             return dict(self._heard)
+
+    def link_stats(self) -> dict[str, dict[str, int]]:
+        """Link name -> a copy of its counters (frames_in, bad_data, ..., signing_refused_<kind>)."""
+        with self._lock:
+            return {ep.name: dict(ep.stats) for ep in self.endpoints()}
 
     def link_states(self) -> dict[str, bool]:
         """Link name -> whether a write now reaches someone."""

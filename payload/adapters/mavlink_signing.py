@@ -19,8 +19,10 @@ with the file, its mode or length and the reason. The same 32 bytes go into the 
 
 from __future__ import annotations
 
+import hashlib
 import os
 import stat
+import struct
 import threading
 import time
 from collections import Counter
@@ -34,6 +36,7 @@ __all__ = [
     "SigningSettings",
     "apply_signing",
     "load_key",
+    "sign_frame",
     "signing_timestamp",
 ]
 
@@ -157,3 +160,38 @@ def apply_signing(
     s.timestamp = max(
         int(s.timestamp), signing_timestamp() if initial_timestamp is None else initial_timestamp
     )
+
+
+def sign_frame(frame: bytes, mav) -> bytes:
+    """``frame`` (one packed, unsigned MAVLink 2 frame) signed with ``mav``'s (pymavlink ``MAVLink``
+    after :func:`apply_signing`) key, link id and next timestamp, as pymavlink's ``sign_packet``:
+    the "signed" incompatibility flag set, the CRC recomputed (it covers that flag), then link id,
+    48-bit timestamp and SHA-256(key + frame + link id + timestamp)[:6]. A signed frame is returned
+    as it is; a frame packed once can so be signed per link with each link's key.
+
+    Raises:
+        ValueError: not a whole MAVLink 2 frame of a known message.
+    """
+    from payload._mavlink2 import mavlink  # the MAVLink 2 dialect (CRC extras)
+
+    b = bytes(frame)
+    if len(b) < 12 or b[0] != 0xFD or len(b) < 12 + b[1]:
+        raise ValueError(f"frame of {len(b)} bytes: not a whole MAVLink 2 frame")
+    if b[2] & mavlink.MAVLINK_IFLAG_SIGNED:
+        return b
+    s = mav.signing
+    if s.secret_key is None:
+        raise ValueError("sign_frame: the parser has no signing key (apply_signing first)")
+    body = bytearray(b[: 10 + b[1]])
+    body[2] |= mavlink.MAVLINK_IFLAG_SIGNED
+    msg_id = body[7] | body[8] << 8 | body[9] << 16
+    msg_type = mavlink.mavlink_map.get(msg_id)
+    if msg_type is None:
+        raise ValueError(f"frame of message id {msg_id}: not a message of the dialect")
+    crc = mavlink.x25crc(body[1:])
+    crc.accumulate(bytes([msg_type.crc_extra]))
+    body += struct.pack("<H", crc.crc)
+    body += struct.pack("<BQ", s.link_id, s.timestamp)[:7]
+    body += hashlib.sha256(bytes(s.secret_key) + bytes(body)).digest()[:6]
+    s.timestamp += 1
+    return bytes(body)

@@ -115,8 +115,10 @@ def test_different_keys_nothing_accepted_either_way_and_counted():
         try:
             _poll_until(
                 link,
-                lambda: link.counters_snapshot().get("signing_refused_bad_signature", 0) >= 5
-                and v.signing_gate.snapshot().get("signing_refused_bad_signature", 0) >= 2,
+                lambda: (
+                    link.counters_snapshot().get("signing_refused_bad_signature", 0) >= 5
+                    and v.signing_gate.snapshot().get("signing_refused_bad_signature", 0) >= 2
+                ),
                 "refusals on both ends",
             )
             assert link.state != "up"
