@@ -44,6 +44,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Generic, Literal, NamedTuple, TypeVar
 
 import zenoh
@@ -105,6 +106,60 @@ def check_endpoint(field_name: str, endpoint: object, *, listen: bool) -> str:
     return endpoint
 
 
+def _readable_file(field_name: str, value: object) -> str:
+    if not isinstance(value, str | Path) or not str(value):
+        raise _bad(field_name, value, "must be the path of a PEM file")
+    path = Path(value)
+    if not path.is_file():
+        raise _bad(field_name, str(value), "no such file (see README 'Zenoh TLS and access control')")
+    try:
+        with path.open("rb") as f:
+            head = f.read(64)
+    except OSError as exc:
+        raise _bad(field_name, str(value), f"cannot be read ({exc.strerror})") from None
+    if b"-----BEGIN " not in head:
+        raise _bad(field_name, str(value), "not a PEM file (no '-----BEGIN ' line)")
+    return str(path)
+
+
+@dataclass(frozen=True)
+class TlsSettings:
+    """Zenoh TLS with the swarm CA (payload.adapters.zenoh_certs): ``ca_file`` the CA certificate
+    every peer must be signed by, ``cert_file`` / ``key_file`` this process's certificate and key
+    (PEM; the certificate's common name is who this process is to access control), ``mtls``: demand
+    a CA-signed certificate of every process connecting (mutual authentication; on by default),
+    ``verify_name``: check the listener's certificate names the host connected to (off: swarm
+    certificates name processes, not hosts). Each file must exist and be readable (ValueError).
+    Mapped onto ``transport/link/tls`` (both the listen and the connect side use the same pair).
+    """
+
+    ca_file: str
+    cert_file: str
+    key_file: str
+    mtls: bool = True
+    verify_name: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("ca_file", "cert_file", "key_file"):
+            object.__setattr__(self, name, _readable_file(f"tls.{name}", getattr(self, name)))
+        for name in ("mtls", "verify_name"):
+            if not isinstance(getattr(self, name), bool):
+                raise _bad(f"tls.{name}", getattr(self, name), "must be true or false")
+
+    def config_items(self) -> list[tuple[str, object]]:
+        """``(config path, value)`` pairs under ``transport/link/tls``."""
+        base = "transport/link/tls/"
+        return [
+            (base + "root_ca_certificate", self.ca_file),
+            (base + "listen_certificate", self.cert_file),
+            (base + "listen_private_key", self.key_file),
+            (base + "connect_certificate", self.cert_file),
+            (base + "connect_private_key", self.key_file),
+            (base + "enable_mtls", self.mtls),
+            (base + "verify_name_on_connect", self.verify_name),
+        ]
+
+
 @dataclass(frozen=True)
 class ZenohSettings:
     """Plain-value Zenoh configuration (from the process's TOML config or flags).
@@ -115,7 +170,8 @@ class ZenohSettings:
     ``gossip_scouting``: peers learn of each other through the peers they connect to (on by
     default, as in zenoh). ``extra``: further config paths -> JSON-serialisable values, inserted
     last (e.g. TLS certificate paths under ``transport/link/tls``), not one of mode, listen,
-    connect, scouting.
+    connect, scouting. ``tls``: :class:`TlsSettings` (None: plain, unauthenticated Zenoh, for
+    the demo; :attr:`is_plain`); with it every endpoint must be ``tls/``.
 
     Rules: a router must listen somewhere; a client must not listen and must connect somewhere
     unless multicast scouting is on. Refusals are ValueErrors naming the field and the value.
@@ -127,6 +183,12 @@ class ZenohSettings:
     multicast_scouting: bool = False
     gossip_scouting: bool = True
     extra: Mapping[str, object] = field(default_factory=dict)
+    tls: TlsSettings | None = None
+
+    @property
+    def is_plain(self) -> bool:
+        """No TLS: anyone on the network can join, publish and listen."""
+        return self.tls is None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -158,6 +220,13 @@ class ZenohSettings:
                 json.dumps(value, allow_nan=False)
             except (TypeError, ValueError) as exc:
                 raise _bad(f"extra.{key}", value, f"not JSON-serialisable ({exc})") from None
+        if self.tls is not None:
+            if not isinstance(self.tls, TlsSettings):
+                raise _bad("tls", self.tls, "must be TlsSettings or None")
+            for name in ("listen", "connect"):
+                for i, ep in enumerate(getattr(self, name)):
+                    if not ep.startswith("tls/"):
+                        raise _bad(f"{name}[{i}]", ep, "with TLS configured every endpoint must be tls/...")
 
 
 def build_config(settings: ZenohSettings) -> zenoh.Config:
@@ -171,6 +240,7 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
         ("connect/endpoints", list(settings.connect)),
         ("scouting/multicast/enabled", settings.multicast_scouting),
         ("scouting/gossip/enabled", settings.gossip_scouting),
+        *(settings.tls.config_items() if settings.tls is not None else ()),
         *settings.extra.items(),
     ]
     for key, value in items:
@@ -379,7 +449,7 @@ class Bus:
         """Whether any subscriber anywhere matches ``key`` (declares its publisher if needed)."""
         if key not in self._publishers:
             self.declare_publisher(key)
-        return bool(self._publishers[key].matching_status)
+        return self._publishers[key].matching_status.matching
 
     def wait_for_subscribers(self, key: str, timeout_s: float) -> bool:
         """Block the loop until some subscriber matches ``key`` or ``timeout_s`` passes (readiness for
@@ -395,7 +465,7 @@ class Bus:
 
         listener = pub.declare_matching_listener(on_status)
         try:
-            return bool(pub.matching_status) or matched.wait(timeout_s)
+            return pub.matching_status.matching or matched.wait(timeout_s)
         finally:
             listener.undeclare()
 
