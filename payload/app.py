@@ -48,7 +48,7 @@ from payload.adapters.boot_counter import next_boot
 from payload.adapters.mavlink_link import MavlinkLink, MavlinkLinkConfig
 from payload.adapters.sd_notify import Notifier
 from payload.adapters.timesync import ClockMapper
-from payload.adapters.zenoh_bus import AliveEvent, Bus, Received
+from payload.adapters.zenoh_bus import PLAIN_WARNING, AliveEvent, Bus, Received
 from payload.config import Config
 from payload.conversion import detections_to_ground
 from payload.logs import LOGGER_NAME
@@ -235,6 +235,8 @@ class PayloadApp:
         self.log.info("track ids: uav %d, %s", self.uav_id, note)
         self.tracker = Tracker(cfg.tracker, TrackIdAllocator(self.uav_id, self.boot))
         self.bus = Bus(cfg.zenoh.settings()).open()
+        if self.bus.settings.is_plain:
+            self.log.warning(PLAIN_WARNING)
         self.rx_detections = self.bus.subscribe(self.key_detections, capacity=256)
         self.rx_tracks = self.bus.subscribe(keys.all_tracks_expr(self.swarm, "local"), capacity=1024)
         self.rx_alive = self.bus.watch_alive(keys.alive_expr(self.swarm, ROLE))
@@ -624,6 +626,7 @@ def link_config(config: Config) -> MavlinkLinkConfig:
         stream_rates_hz=rates,
         position_source=m.position_source,
         timesync_interval_s=1.0 if m.clock == "timesync" else None,
+        signing=m.signing_settings(),
     )
 
 

@@ -225,3 +225,16 @@ def test_config_signing_fields_refuse_a_readable_key_and_build_the_settings(tmp_
     assert s == SigningSettings(key, link_id=4, allow_unsigned=False)
     with pytest.raises(ConfigError, match="required when signing_enabled"):
         parse_config({**base, "mavlink": {**base["mavlink"], "signing_enabled": True}})
+
+
+def test_the_payload_process_link_is_signed_when_configured(tmp_path):
+    from payload.app import link_config
+
+    key, _ = _keys(9)
+    p = tmp_path / "autopilot.key"
+    p.write_bytes(key)
+    os.chmod(p, 0o600)
+    base = {"uav": {"id": 3}, "mavlink": {"url": "udpin:127.0.0.1:14550"}}
+    assert link_config(parse_config(base)).signing is None
+    on = {**base["mavlink"], "signing_enabled": True, "signing_key_file": str(p), "signing_link_id": 2}
+    assert link_config(parse_config({**base, "mavlink": on})).signing == SigningSettings(key, link_id=2)
