@@ -65,7 +65,7 @@ from groundlink.config import Config, ConfigError, load_config
 from groundlink.record import Record
 from payload import keys, wire
 from payload.adapters.sd_notify import Notifier
-from payload.adapters.zenoh_bus import Bus
+from payload.adapters.zenoh_bus import PLAIN_WARNING, Bus
 
 __all__ = ["Counters", "GroundLinkApp", "main", "setup_logging"]
 
@@ -190,6 +190,8 @@ class GroundLinkApp:
         senders: list[Any] = [self.mavlink]
         if self.use_bus:
             self.bus = Bus(cfg.zenoh.settings()).open()
+            if self.bus.settings.is_plain:
+                self.log.warning(PLAIN_WARNING)
             self.rx = FusedTracksIn(self.bus, self.swarm, RX_CAPACITY)
             if cfg.alerts.zenoh:
                 senders.append(ZenohAlerts(self.bus, self.swarm))

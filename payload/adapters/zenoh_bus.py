@@ -62,6 +62,11 @@ _ENDPOINT_RE = re.compile(
 )
 _EXTRA_KEY_RE = re.compile(r"[a-z_]+(/[a-z_0-9]+)*")
 _RESERVED_EXTRA = ("mode", "listen", "connect", "scouting")
+PLAIN_WARNING = (
+    "ZENOH IS PLAIN: no TLS, no authentication, no access control; anyone on the network can join, "
+    "inject tracks or alerts and listen (demo only; configure [zenoh.tls], README 'Zenoh TLS and "
+    "access control')"
+)
 
 T = TypeVar("T")
 

@@ -251,3 +251,35 @@ def test_acl_refuses_alerts_not_from_the_groundlink(listener, certs):
     assert ground.status() == "SENT"
     assert until_marker(rx, "alert") == [(alerts, "alert")]
     assert rx.drain() == []
+
+
+def test_payload_process_warns_loudly_on_plain_zenoh(tmp_path):
+    import logging
+
+    from payload.adapters.sd_notify import Notifier
+    from payload.adapters.zenoh_bus import PLAIN_WARNING
+    from payload.app import PayloadApp
+    from payload.config import parse_config
+    from tests.payload.test_app import FakeLink, Wall
+
+    cfg = parse_config({
+        "uav": {"id": 1, "swarm": SWARM},
+        "mavlink": {"url": "udpin:127.0.0.1:14550"},
+        "zenoh": {"listen": [], "connect": [], "gossip_scouting": False},
+        "process": {"state_directory": str(tmp_path / "state")},
+    })
+    records: list[logging.LogRecord] = []
+    handler = logging.Handler()
+    handler.emit = records.append  # type: ignore[method-assign]
+    logger = logging.getLogger(f"test.zenoh_tls.{os.getpid()}")
+    logger.addHandler(handler)
+    link = FakeLink()
+    app = PayloadApp(cfg, link_factory=lambda c, p, log: link, notifier=Notifier({}), wall=Wall(),
+                     logger=logger)
+    app._start()
+    try:
+        warnings = [r for r in records if r.levelname == "WARNING" and r.getMessage() == PLAIN_WARNING]
+        assert len(warnings) == 1
+        assert "no TLS" in PLAIN_WARNING
+    finally:
+        app._shutdown()
