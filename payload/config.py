@@ -7,7 +7,7 @@ Sections and what reads them::
     [origin]   lat_deg, lon_deg, alt_m           the swarm's ENU origin (DESIGN.md "Local frame")
     [mavlink]  url, baud, ...                    the autopilot link (payload.adapters.mavlink_link)
     [pose]     mount, max_gap_s, max_wait_s, ...  the pose buffer (payload.pose_buffer)
-    [zenoh]    mode, listen, connect, scouting   the bus (payload.adapters.zenoh_bus.ZenohSettings)
+    [zenoh]    mode, listen, connect, scouting, tls_*   the bus (payload.adapters.zenoh_bus.ZenohSettings)
     [sensor]   conversion                        detections -> ground measurements (eq. 5-6)
     [tracker]  TrackerConfig fields              payload.tracking.tracker
     [fusion]   FusionConfig fields, enabled      payload.tracking.track_fusion
@@ -37,7 +37,7 @@ from typing import Any
 
 from payload.adapters.mavlink_link import parse_url
 from payload.adapters.mavlink_signing import SigningSettings
-from payload.adapters.zenoh_bus import MODES, ZenohSettings, check_endpoint
+from payload.adapters.zenoh_bus import MODES, TlsSettings, ZenohSettings, check_endpoint
 from payload.keys import MAX_UAV_ID, MIN_UAV_ID, KeySpaceError, swarm_prefix
 from payload.maths.measurement import METHODS
 from payload.tracking.track_fusion import FusionConfig
@@ -268,9 +268,19 @@ class ZenohSection:
     connect: tuple[str, ...] = ()
     multicast_scouting: bool = False
     gossip_scouting: bool = True
+    tls_enabled: bool = False
+    tls_ca_file: str = ""
+    tls_cert_file: str = ""
+    tls_key_file: str = ""
+    tls_mtls: bool = True
 
     def __post_init__(self) -> None:
         _choice("zenoh.mode", self.mode, MODES)
+        _bool("zenoh.tls_enabled", self.tls_enabled)
+        _bool("zenoh.tls_mtls", self.tls_mtls)
+        for name in ("tls_ca_file", "tls_cert_file", "tls_key_file"):
+            _str(f"zenoh.{name}", getattr(self, name))
+        self.tls_settings()
         for name in ("listen", "connect"):
             v = getattr(self, name)
             if isinstance(v, str) or not isinstance(v, list | tuple):
@@ -290,6 +300,17 @@ class ZenohSection:
             field_name = str(exc).split("=", 1)[0].removeprefix("zenoh.")
             raise ConfigError(f"zenoh.{field_name}", getattr(self, field_name, None), _reason(exc)) from None
 
+    def tls_settings(self) -> TlsSettings | None:
+        """The ``tls_*`` fields as TlsSettings (None unless ``tls_enabled``); each file must exist and
+        be readable, else ConfigError ``zenoh.tls_<name>_file``."""
+        if not self.tls_enabled:
+            return None
+        try:
+            return TlsSettings(self.tls_ca_file, self.tls_cert_file, self.tls_key_file, mtls=self.tls_mtls)
+        except ValueError as exc:
+            name = "tls_" + str(exc).split("=", 1)[0].removeprefix("zenoh.tls.")
+            raise ConfigError(f"zenoh.{name}", getattr(self, name, None), _reason(exc)) from None
+
     def settings(self) -> ZenohSettings:
         return ZenohSettings(
             mode=self.mode,  # type: ignore[arg-type]
@@ -297,6 +318,7 @@ class ZenohSection:
             connect=self.connect,
             multicast_scouting=self.multicast_scouting,
             gossip_scouting=self.gossip_scouting,
+            tls=self.tls_settings(),
         )
 
 

@@ -283,3 +283,19 @@ def test_payload_process_warns_loudly_on_plain_zenoh(tmp_path):
         assert "no TLS" in PLAIN_WARNING
     finally:
         app._shutdown()
+
+
+def test_config_zenoh_tls_fields(certs, tmp_path):
+    from payload.config import ConfigError, parse_config
+
+    ident = certs["uav1"]
+    zen = {"listen": ["tls/127.0.0.1:7447"], "tls_enabled": True, "tls_ca_file": str(ident.ca_file),
+           "tls_cert_file": str(ident.cert_file), "tls_key_file": str(ident.key_file)}
+    base = {"uav": {"id": 1}, "mavlink": {"url": "udpin:127.0.0.1:14550"}}
+    settings = parse_config({**base, "zenoh": zen}).zenoh.settings()
+    assert settings.tls == tls_of(ident) and not settings.is_plain
+    assert parse_config(base).zenoh.settings().is_plain
+    with pytest.raises(ConfigError, match=r"^zenoh\.tls_key_file: .*no such file"):
+        parse_config({**base, "zenoh": {**zen, "tls_key_file": str(tmp_path / "gone.key")}})
+    with pytest.raises(ConfigError, match=r"zenoh\.listen\[0\].*tls/"):
+        parse_config({**base, "zenoh": {**zen, "listen": ["tcp/127.0.0.1:7447"]}})
