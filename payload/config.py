@@ -20,9 +20,8 @@ refused (a misspelt field would otherwise be silently ignored). A refusal is a :
 
 MAVLink 2 signing (issue 7) is the ``mavlink.signing_*`` fields
 (:meth:`MavlinkSection.signing_settings`; the key file must be readable by its owner only).
-Room for issue 7 (TLS): Zenoh TLS a ``[zenoh.tls]`` table (CA, certificate, key files) mapped onto
-``ZenohSettings.extra``; refused as unknown today, so a config written for a later version never
-runs unauthenticated by mistake.
+Zenoh TLS (issue 7) is the ``zenoh.tls_*`` fields (:meth:`ZenohSection.tls_settings`, mapped onto
+``ZenohSettings.tls``; the files must exist and be readable); off, the process warns loudly at start.
 """
 
 from __future__ import annotations
