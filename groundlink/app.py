@@ -189,7 +189,7 @@ class GroundLinkApp:
         self.mavlink = MavlinkOut(cfg.mavlink.out_config()).start()
         senders: list[Any] = [self.mavlink]
         if self.use_bus:
-            self.bus = Bus(cfg.zenoh.settings()).open()
+            self.bus = Bus(cfg.zenoh.settings(self.swarm)).open()
             if self.bus.settings.is_plain:
                 self.log.warning(PLAIN_WARNING)
             self.rx = FusedTracksIn(self.bus, self.swarm, RX_CAPACITY)

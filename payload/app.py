@@ -234,7 +234,7 @@ class PayloadApp:
         self.boot, note = next_boot(cfg.state_path)
         self.log.info("track ids: uav %d, %s", self.uav_id, note)
         self.tracker = Tracker(cfg.tracker, TrackIdAllocator(self.uav_id, self.boot))
-        self.bus = Bus(cfg.zenoh.settings()).open()
+        self.bus = Bus(cfg.zenoh.settings(self.swarm)).open()
         if self.bus.settings.is_plain:
             self.log.warning(PLAIN_WARNING)
         self.rx_detections = self.bus.subscribe(self.key_detections, capacity=256)

@@ -36,6 +36,7 @@ from typing import Any
 
 from payload.adapters.mavlink_link import parse_url
 from payload.adapters.mavlink_signing import SigningSettings
+from payload.adapters.zenoh_acl import swarm_access_control
 from payload.adapters.zenoh_bus import MODES, TlsSettings, ZenohSettings, check_endpoint
 from payload.keys import MAX_UAV_ID, MIN_UAV_ID, KeySpaceError, swarm_prefix
 from payload.maths.measurement import METHODS
@@ -272,11 +273,13 @@ class ZenohSection:
     tls_cert_file: str = ""
     tls_key_file: str = ""
     tls_mtls: bool = True
+    tls_access_control: bool = True
 
     def __post_init__(self) -> None:
         _choice("zenoh.mode", self.mode, MODES)
         _bool("zenoh.tls_enabled", self.tls_enabled)
         _bool("zenoh.tls_mtls", self.tls_mtls)
+        _bool("zenoh.tls_access_control", self.tls_access_control)
         for name in ("tls_ca_file", "tls_cert_file", "tls_key_file"):
             _str(f"zenoh.{name}", getattr(self, name))
         self.tls_settings()
@@ -310,7 +313,12 @@ class ZenohSection:
             name = "tls_" + str(exc).split("=", 1)[0].removeprefix("zenoh.tls.")
             raise ConfigError(f"zenoh.{name}", getattr(self, name, None), _reason(exc)) from None
 
-    def settings(self) -> ZenohSettings:
+    def settings(self, swarm: str | None = None) -> ZenohSettings:
+        """The bus settings; with TLS, ``tls_access_control`` and ``swarm`` given, zenoh's access control
+        for that swarm (payload.adapters.zenoh_acl, certificate names uav1..uav64 and groundlink)."""
+        extra: dict[str, object] = {}
+        if self.tls_enabled and self.tls_access_control and swarm is not None:
+            extra["access_control"] = swarm_access_control(swarm, range(MIN_UAV_ID, MAX_UAV_ID + 1))
         return ZenohSettings(
             mode=self.mode,  # type: ignore[arg-type]
             listen=self.listen,
@@ -318,6 +326,7 @@ class ZenohSection:
             multicast_scouting=self.multicast_scouting,
             gossip_scouting=self.gossip_scouting,
             tls=self.tls_settings(),
+            extra=extra,
         )
 
 

@@ -24,6 +24,7 @@ from payload import keys
 from payload.adapters import zenoh_certs
 from payload.adapters.zenoh_acl import swarm_access_control
 from payload.adapters.zenoh_bus import Bus, TlsSettings, ZenohSettings, build_config
+from payload.config import ZenohSection
 
 HELPER = Path(__file__).with_name("zenoh_tls_helper.py")
 REPO = Path(__file__).resolve().parents[2]
@@ -96,16 +97,24 @@ class Publisher:
 
 @pytest.fixture
 def listener(certs):
-    """The test's own process: a TLS peer listening on a free loopback port as ``console`` (a reader),
-    with or without the swarm's access control, subscribed to the whole swarm."""
+    """The test's own process: a TLS peer listening on a free loopback port, subscribed to the whole
+    swarm: as ``console`` without access control, or as ``groundlink`` with the swarm's (from config)."""
+    ca = certs["console"].ca_file
     opened: list[Bus] = []
     started: list[Publisher] = []
 
     def open_listener(acl: bool):
         endpoint = f"tls/127.0.0.1:{free_port()}"
-        extra = {"access_control": swarm_access_control(SWARM, [1, 2], readers=["console"])} if acl else {}
-        settings = ZenohSettings(listen=(endpoint,), multicast_scouting=False, gossip_scouting=False,
-                                 tls=tls_of(certs["console"]), extra=extra)
+        if acl:  # as the ground link builds it from its [zenoh] config: uav1..uav64, groundlink
+            ground = certs["groundlink"]
+            settings = ZenohSection(
+                listen=(endpoint,), gossip_scouting=False, tls_enabled=True, tls_ca_file=str(ca),
+                tls_cert_file=str(ground.cert_file), tls_key_file=str(ground.key_file),
+            ).settings(SWARM)
+            assert "access_control" in settings.extra
+        else:
+            settings = ZenohSettings(listen=(endpoint,), multicast_scouting=False, gossip_scouting=False,
+                                     tls=tls_of(certs["console"]))
         bus = Bus(settings).open()
         opened.append(bus)
         rx = bus.subscribe(f"{keys.swarm_prefix(SWARM)}/**")
