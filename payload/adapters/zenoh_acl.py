@@ -7,14 +7,15 @@ payload (and its sensor), ``groundlink`` for the ground link. The policy, defaul
 - ``uav<N>`` may put (and delete) only under ``groundwatch/<swarm>/uav/<N>/**`` (its detections
   and tracks; payload.keys);
 - only ``groundlink`` may put on ``groundwatch/<swarm>/alerts``;
-- every named process may subscribe to ``groundwatch/<swarm>/**`` and declare / watch liveliness
-  tokens under ``groundwatch/<swarm>/alive/**``;
+- every named process may subscribe to ``groundwatch/<swarm>/**`` (and is sent its puts: egress)
+  and declare / watch liveliness tokens under ``groundwatch/<swarm>/alive/**``;
 - ``routers`` (e.g. a zenohd's certificate) may forward any put of the swarm: a router must then
   run with this same policy, or it launders a rogue's puts.
 
-The rules act on ingress and egress of each process that loads them: a subscriber's process drops
-a put arriving from a link whose certificate has no right to that key, whatever the sender's own
-configuration says (tests/payload/test_zenoh_tls.py). Put the result in ``ZenohSettings.extra``
+Zenoh matches a rule's subject against the *remote* end of a link in both flows, so the put
+rules are ingress only (who may send me what); egress puts go to every member. A subscriber's process
+drops a put arriving from a link whose certificate has no right to that key, whatever the sender's
+own configuration says (tests/payload/test_zenoh_tls.py). Put the result in ``ZenohSettings.extra``
 as ``{"access_control": swarm_access_control(...)}``.
 """
 
@@ -48,29 +49,30 @@ def swarm_access_control(
             raise ValueError(f"readers/routers: {name!r}: must be a certificate common name")
     everyone = [uav_name(u) for u in ids] + [GROUNDLINK_NAME, *readers, *routers]
 
-    def rule(rid: str, messages: list[str], exprs: list[str]) -> dict[str, object]:
-        return {"id": rid, "messages": messages, "flows": FLOWS, "permission": "allow", "key_exprs": exprs}
+    def rule(rid: str, messages: list[str], exprs: list[str], flows: list[str] = FLOWS) -> dict[str, object]:
+        return {"id": rid, "messages": messages, "flows": flows, "permission": "allow", "key_exprs": exprs}
 
     rules = [
         rule("read", READ_MESSAGES, [f"{prefix}/**"]),
+        rule("deliver", PUT_MESSAGES, [f"{prefix}/**"], ["egress"]),
         rule("alive", ALIVE_MESSAGES, [f"{prefix}/alive/**"]),
-        rule("alerts", PUT_MESSAGES, [keys.alerts_key(swarm)]),
+        rule("alerts", PUT_MESSAGES, [keys.alerts_key(swarm)], ["ingress"]),
     ]
     subjects: list[dict[str, object]] = [
         {"id": "everyone", "cert_common_names": everyone},
         {"id": GROUNDLINK_NAME, "cert_common_names": [GROUNDLINK_NAME]},
     ]
     policies: list[dict[str, object]] = [
-        {"id": "everyone_reads", "rules": ["read", "alive"], "subjects": ["everyone"]},
+        {"id": "everyone_reads", "rules": ["read", "alive", "deliver"], "subjects": ["everyone"]},
         {"id": "groundlink_alerts", "rules": ["alerts"], "subjects": [GROUNDLINK_NAME]},
     ]
     for u in ids:
         name = uav_name(u)
-        rules.append(rule(f"{name}_put", PUT_MESSAGES, [f"{prefix}/uav/{u}/**"]))
+        rules.append(rule(f"{name}_put", PUT_MESSAGES, [f"{prefix}/uav/{u}/**"], ["ingress"]))
         subjects.append({"id": name, "cert_common_names": [name]})
         policies.append({"id": f"{name}_own", "rules": [f"{name}_put"], "subjects": [name]})
     if routers:
-        rules.append(rule("forward", PUT_MESSAGES, [f"{prefix}/**"]))
+        rules.append(rule("forward", PUT_MESSAGES, [f"{prefix}/**"], ["ingress"]))
         subjects.append({"id": "routers", "cert_common_names": routers})
         policies.append({"id": "routers_forward", "rules": ["forward"], "subjects": ["routers"]})
     return {

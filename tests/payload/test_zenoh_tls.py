@@ -54,8 +54,10 @@ class Publisher:
     """One helper process, read for its single status line, stopped by closing stdin / killed by PID."""
 
     def __init__(self, connect: str, ident: zenoh_certs.Identity | None, puts: list[tuple[str, str]],
-                 *, ca: Path, mode: str = "peer", timeout_s: float = 10.0):
+                 *, ca: Path, mode: str = "peer", timeout_s: float = 10.0, acl: bool = False):
         args = ["--mode", mode, "--connect", connect, "--ca", str(ca), "--timeout", str(timeout_s)]
+        if acl:
+            args += ["--acl", SWARM]
         if ident is not None:
             args += ["--cert", str(ident.cert_file), "--key", str(ident.key_file), "--ca", str(ident.ca_file)]
         for key, text in puts:
@@ -201,6 +203,8 @@ def test_access_control_table_per_uav_prefix():
     assert acl["default_permission"] == "deny"
     assert rules["uav1_put"]["key_exprs"] == ["groundwatch/tls/uav/1/**"]
     assert rules["uav2_put"]["key_exprs"] == ["groundwatch/tls/uav/2/**"]
+    assert rules["uav2_put"]["flows"] == ["ingress"]  # the subject is the remote end in both flows
+    assert rules["deliver"]["flows"] == ["egress"] and rules["deliver"]["key_exprs"] == ["groundwatch/tls/**"]
     assert rules["alerts"]["key_exprs"] == ["groundwatch/tls/alerts"]
     policies = {p["id"]: p for p in acl["policies"]}
     assert policies["groundlink_alerts"]["subjects"] == ["groundlink"]
@@ -244,7 +248,7 @@ def test_acl_refuses_tracks_under_another_uavs_id(listener, certs):
     rogue = publisher(certs["uav2"], [(spoof, "spoof"), (own, "marker2")])
     assert rogue.status() == "SENT"
     assert until_marker(rx, "marker2") == [(own, "marker2")]
-    genuine = publisher(certs["uav1"], [(spoof, "genuine")])
+    genuine = publisher(certs["uav1"], [(spoof, "genuine")], acl=True)  # its own egress rules too
     assert genuine.status() == "SENT"
     assert until_marker(rx, "genuine") == [(spoof, "genuine")]
     assert rx.drain() == []
@@ -256,7 +260,7 @@ def test_acl_refuses_alerts_not_from_the_groundlink(listener, certs):
     rogue = publisher(certs["uav2"], [(alerts, "spoof"), (own, "marker2")])
     assert rogue.status() == "SENT"
     assert until_marker(rx, "marker2") == [(own, "marker2")]
-    ground = publisher(certs["groundlink"], [(alerts, "alert")])
+    ground = publisher(certs["groundlink"], [(alerts, "alert")], acl=True)
     assert ground.status() == "SENT"
     assert until_marker(rx, "alert") == [(alerts, "alert")]
     assert rx.drain() == []

@@ -14,6 +14,7 @@ import argparse
 import json
 import sys
 
+from payload.adapters.zenoh_acl import swarm_access_control
 from payload.adapters.zenoh_bus import Bus, BusError, TlsSettings, ZenohSettings
 
 
@@ -26,9 +27,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--key")
     ap.add_argument("--put", action="append", default=[])
     ap.add_argument("--timeout", type=float, default=10.0)
+    ap.add_argument("--acl", help="load the access control of this swarm (uav1..uav64, groundlink)")
     args = ap.parse_args(argv)
     if args.cert:
         tls, extra = TlsSettings(args.ca, args.cert, args.key), {}
+        if args.acl:
+            extra = {"access_control": swarm_access_control(args.acl, range(1, 65))}
     else:  # no certificate of our own: trust the CA, offer nothing
         tls, extra = None, {"transport/link/tls/root_ca_certificate": args.ca}
     settings = ZenohSettings(
