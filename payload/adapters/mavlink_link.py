@@ -960,9 +960,9 @@ class MavlinkLink:
         pose_refused_bad_time, pose_cleared, position_samples, attitude_samples, gimbal_samples,
         <stream>_refused_<reason> (pose_buffer reasons), system_time_refused_<reason>,
         timesync_sent, timesync_refused_<reason>, statustext_queued / _sent / _frames_sent /
-        _dropped / _truncated; with signing, signing_refused_bad_signature (wrong key or replayed)
-        and signing_refused_unsigned (or signing_accepted_* when unsigned frames are allowed); a
-        refused frame is also one of frames_bad."""
+        _dropped / _truncated; with signing, signing_refused_bad_signature (another key),
+        signing_refused_replayed and signing_refused_unsigned (signing_accepted_* when unsigned
+        frames are allowed); a refused frame is also one of frames_bad."""
         with self._poll_lock, self._text_lock:
             out = dict(self.counters)
         out.update(self.signing_gate.snapshot())

@@ -7,8 +7,14 @@ SHA-256(key + header + payload + CRC + link id + timestamp). pymavlink checks ea
 a frame whose timestamp is not newer than the last one of its stream (a replay) or whose signature
 does not match (another key) is a bad signature. Frames that fail, and unsigned frames, go to the
 ``allow_unsigned_callback``: :class:`SigningGate` is that callback; it refuses them unless
-``allow_unsigned`` and counts them (``signing_refused_bad_signature`` -- wrong key or replayed --
-and ``signing_refused_unsigned``). A refused frame becomes pymavlink's BAD_DATA ("Invalid signature").
+``allow_unsigned`` and counts them (``signing_refused_replayed``, ``signing_refused_bad_signature``
+-- another key or a forged frame -- and ``signing_refused_unsigned``). A refused frame becomes
+pymavlink's BAD_DATA ("Invalid signature").
+
+pymavlink records a stream's timestamp before it checks the signature, so one forged frame with a
+far-future timestamp would make every genuine frame after it look old (a denial of service), and
+forged stream ids would grow its table without bound. :func:`apply_signing` wraps the check: a frame
+that fails leaves the stream's timestamp as it was.
 
 The key: 32 bytes, in a file of exactly 32 raw bytes or 64 hex characters (white space around them
 ignored), readable by its owner only (mode 0600 or 0400): :func:`load_key` refuses anything else
@@ -123,19 +129,29 @@ class SigningGate:
     """pymavlink's ``allow_unsigned_callback(mav, msg_id) -> bool``: called for each frame that is
     unsigned or failed its signature check (wrong key, or a timestamp not newer than its stream's:
     a replay). Refuses (False) unless ``allow_unsigned``; counts ``signing_refused_<kind>`` or
-    ``signing_accepted_<kind>``, kind ``bad_signature`` or ``unsigned`` (told apart by pymavlink's
-    ``badsig_count`` moving since the previous call)."""
+    ``signing_accepted_<kind>``, kind ``replayed``, ``bad_signature`` or ``unsigned`` (a failed
+    check is told from an unsigned frame by pymavlink's ``badsig_count`` moving since the previous
+    call; replayed from bad by the check wrapper of :func:`apply_signing`)."""
 
     def __init__(self, allow_unsigned: bool = False):
         self.allow_unsigned = bool(allow_unsigned)
         self.counts: Counter[str] = Counter()
         self._lock = threading.Lock()
         self._badsig_seen: dict[int, int] = {}
+        self._failed_kind: dict[int, str] = {}  # id(mav) -> why its last signature check failed
+
+    def note_failure(self, mav, kind: str) -> None:
+        """Record why ``mav``'s signature check just failed (``replayed`` or ``bad_signature``)."""
+        with self._lock:
+            self._failed_kind[id(mav)] = kind
 
     def __call__(self, mav, msg_id: int) -> bool:
         bad = int(mav.signing.badsig_count)
         with self._lock:
-            kind = "bad_signature" if bad != self._badsig_seen.get(id(mav), 0) else "unsigned"
+            if bad != self._badsig_seen.get(id(mav), 0):
+                kind = self._failed_kind.pop(id(mav), "bad_signature")
+            else:
+                kind = "unsigned"
             self._badsig_seen[id(mav)] = bad
             self.counts[f"signing_{'accepted' if self.allow_unsigned else 'refused'}_{kind}"] += 1
         return self.allow_unsigned
@@ -157,6 +173,23 @@ def apply_signing(
     s.link_id = settings.link_id
     s.sign_outgoing = True
     s.allow_unsigned_callback = gate
+    check = type(mav).check_signature
+
+    def check_signature(msgbuf, src_system: int, src_component: int) -> bool:
+        stream = (msgbuf[-13], src_system, src_component)
+        tlow, thigh = struct.unpack("<IH", bytes(msgbuf[-12:-6]))
+        last = s.stream_timestamps.get(stream)
+        ok = check(mav, msgbuf, src_system, src_component)
+        if not ok:
+            if last is None:
+                s.stream_timestamps.pop(stream, None)
+            else:
+                s.stream_timestamps[stream] = last  # a failed frame moves nothing (module doc)
+            replay = last is not None and tlow + (thigh << 32) <= last
+            gate.note_failure(mav, "replayed" if replay else "bad_signature")
+        return ok
+
+    mav.check_signature = check_signature
     s.timestamp = max(
         int(s.timestamp), signing_timestamp() if initial_timestamp is None else initial_timestamp
     )

@@ -121,16 +121,16 @@ def test_console_refuses_a_replayed_signed_frame_and_another_key():
         assert wait_until(lambda: "first" in _texts(listener), WAIT_S)
         rogue.sendto(frame, target)  # the captured bytes again
         assert wait_until(
-            lambda: listener.endpoint.stats.get("signing_refused_bad_signature", 0) >= 1, WAIT_S
+            lambda: listener.endpoint.stats.get("signing_refused_replayed", 0) >= 1, WAIT_S
         )
         assert _texts(listener).count("first") == 1
         forger = mavlink.MAVLink(None, srcSystem=250, srcComponent=191)
-        apply_signing(forger, SigningSettings(other, 9), SigningGate())
+        apply_signing(forger, SigningSettings(other, 10), SigningGate())
         rogue.sendto(
             sign_frame(bytes(forger.statustext_encode(4, b"forged", 0, 0).pack(forger)), forger), target
         )
         assert wait_until(
-            lambda: listener.endpoint.stats.get("signing_refused_bad_signature", 0) >= 2, WAIT_S
+            lambda: listener.endpoint.stats.get("signing_refused_bad_signature", 0) >= 1, WAIT_S
         )
         assert "forged" not in _texts(listener)
     finally:

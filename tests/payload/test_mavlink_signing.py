@@ -195,9 +195,10 @@ def test_replayed_signed_frames_are_refused_and_counted():
             rogue.sendto(d, target)
         _poll_until(
             link,
-            lambda: link.counters_snapshot().get("signing_refused_bad_signature", 0) >= len(frames),
+            lambda: link.counters_snapshot().get("signing_refused_replayed", 0) >= len(frames),
             "replays refused",
         )
+        assert link.counters_snapshot().get("signing_refused_bad_signature", 0) == 0
         assert link.counters["frames_received"] == len(frames)
         assert link.counters["frames_bad"] >= len(frames)
     finally:
@@ -238,3 +239,28 @@ def test_the_payload_process_link_is_signed_when_configured(tmp_path):
     assert link_config(parse_config(base)).signing is None
     on = {**base["mavlink"], "signing_enabled": True, "signing_key_file": str(p), "signing_link_id": 2}
     assert link_config(parse_config({**base, "mavlink": on})).signing == SigningSettings(key, link_id=2)
+
+
+def test_a_forged_future_timestamp_does_not_lock_out_the_genuine_stream():
+    from payload.adapters.mavlink_signing import SigningGate, apply_signing, sign_frame
+
+    key, other = _keys(10)
+    rx, gate = mavlink.MAVLink(None), SigningGate()
+    rx.robust_parsing = True
+    apply_signing(rx, SigningSettings(key), gate)
+    tx = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    apply_signing(tx, SigningSettings(key, 4), SigningGate())
+    forger = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    apply_signing(
+        forger, SigningSettings(other, 4), SigningGate(), initial_timestamp=signing_timestamp() + 10**12
+    )
+
+    def frame(mav, text: bytes) -> bytes:
+        return sign_frame(bytes(mav.statustext_encode(4, text, 0, 0).pack(mav)), mav)
+
+    genuine = frame(tx, b"one")
+    assert [m.get_type() for m in rx.parse_buffer(genuine)] == ["STATUSTEXT"]
+    assert [m.get_type() for m in rx.parse_buffer(frame(forger, b"forged"))] == ["BAD_DATA"]
+    assert [m.text for m in rx.parse_buffer(frame(tx, b"two"))] == ["two"]  # still accepted
+    assert [m.get_type() for m in rx.parse_buffer(genuine)] == ["BAD_DATA"]
+    assert gate.snapshot() == {"signing_refused_bad_signature": 1, "signing_refused_replayed": 1}
