@@ -140,6 +140,12 @@ class SigningGate:
         self._badsig_seen: dict[int, int] = {}
         self._failed_kind: dict[int, str] = {}  # id(mav) -> why its last signature check failed
 
+    def track(self, mav) -> None:
+        """Start counting for ``mav`` from its present state (a new parser may reuse an old id())."""
+        with self._lock:
+            self._badsig_seen[id(mav)] = int(mav.signing.badsig_count)
+            self._failed_kind.pop(id(mav), None)
+
     def note_failure(self, mav, kind: str) -> None:
         """Record why ``mav``'s signature check just failed (``replayed`` or ``bad_signature``)."""
         with self._lock:
@@ -173,6 +179,7 @@ def apply_signing(
     s.link_id = settings.link_id
     s.sign_outgoing = True
     s.allow_unsigned_callback = gate
+    gate.track(mav)
     check = type(mav).check_signature
 
     def check_signature(msgbuf, src_system: int, src_component: int) -> bool:
