@@ -9,37 +9,15 @@ the unit unchanged).
 from __future__ import annotations
 
 import re
-import shutil
 import subprocess
 from pathlib import Path
 
 import pytest
 
-UNIT = Path(__file__).resolve().parents[2] / "systemd" / "groundwatch-payload.service"
+from tests.systemd_units import ANALYZE, SYSTEMD_DIR, complaints, directives, one, verifiable_copy, verify
+
+UNIT = SYSTEMD_DIR / "groundwatch-payload.service"
 EXEC_START = "/opt/groundwatch/.venv/bin/groundwatch-payload --config /etc/groundwatch/payload.toml"
-ANALYZE = shutil.which("systemd-analyze")
-
-
-def directives(text: str) -> dict[str, list[str]]:
-    """``Section.Key`` -> values in order (systemd allows repeated keys)."""
-    out: dict[str, list[str]] = {}
-    section = ""
-    for raw in text.splitlines():
-        line = raw.strip()
-        if not line or line.startswith(("#", ";")):
-            continue
-        if line.startswith("["):
-            section = line.strip("[]")
-            continue
-        key, _, value = line.partition("=")
-        out.setdefault(f"{section}.{key.strip()}", []).append(value.strip())
-    return out
-
-
-def one(d: dict[str, list[str]], key: str) -> str:
-    values = d.get(key)
-    assert values, f"{key} missing"
-    return values[-1]
 
 
 @pytest.fixture(scope="module")
@@ -48,30 +26,14 @@ def unit() -> dict[str, list[str]]:
 
 
 def _verifiable_copy(tmp_path: Path, text: str | None = None) -> Path:
-    text = UNIT.read_text() if text is None else text
-    assert f"ExecStart={EXEC_START}" in text
-    copy = tmp_path / UNIT.name
-    copy.write_text(text.replace(f"ExecStart={EXEC_START}", "ExecStart=/bin/true --config /dev/null"))
-    return copy
-
-
-def _verify(path: Path) -> subprocess.CompletedProcess:
-    assert ANALYZE is not None, "systemd-analyze not found: install Debian's 'systemd' package"
-    return subprocess.run(
-        [ANALYZE, "verify", "--man=no", str(path)], capture_output=True, text=True, timeout=60
-    )
-
-
-def _complaints(result: subprocess.CompletedProcess, path: Path) -> list[str]:
-    lines = (result.stdout + result.stderr).splitlines()
-    return [ln for ln in lines if path.name in ln or str(path) in ln]
+    return verifiable_copy(UNIT, EXEC_START, tmp_path, text)
 
 
 def test_systemd_analyze_verify_passes_without_complaint(tmp_path):
     copy = _verifiable_copy(tmp_path)
-    result = _verify(copy)
+    result = verify(copy)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert _complaints(result, copy) == []
+    assert complaints(result, copy) == []
 
 
 def test_verify_would_catch_a_mistake(tmp_path):
@@ -79,8 +41,8 @@ def test_verify_would_catch_a_mistake(tmp_path):
     bad = UNIT.read_text().replace("Restart=on-failure", "Restrt=on-failure")
     bad = bad.replace("DeviceAllow=char-ttyACM rw", "DeviceAllow=char-ttyACM rwz")
     copy = _verifiable_copy(tmp_path, bad)
-    complaints = " ".join(_complaints(_verify(copy), copy))
-    assert "Restrt" in complaints and "rwz" in complaints
+    said = " ".join(complaints(verify(copy), copy))
+    assert "Restrt" in said and "rwz" in said
 
 
 def test_service_is_notify_with_watchdog_and_restart(unit):
