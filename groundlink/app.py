@@ -45,7 +45,6 @@ import signal
 import sys
 import threading
 import time
-import tomllib
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -66,6 +65,7 @@ from groundlink.record import Record
 from payload import keys, wire
 from payload.adapters.sd_notify import Notifier
 from payload.adapters.zenoh_bus import PLAIN_WARNING, Bus
+from payload.config import set_flag_overrides
 
 __all__ = ["Counters", "GroundLinkApp", "main", "setup_logging"]
 
@@ -502,21 +502,9 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _toml_value(text: str) -> Any:
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text  # a bare word: a string
-
-
 def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
     """``{"section.field": value}`` from the parsed flags (ConfigError for a malformed ``--set``)."""
-    out: dict[str, Any] = {}
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        if not sep or "." not in key:
-            raise ConfigError("--set", item, "must be SECTION.FIELD=VALUE")
-        out[key.strip()] = _toml_value(value.strip())
+    out = set_flag_overrides(args.set)
     simple = {
         "record.path": args.record, "swarm.name": args.swarm, "zenoh.listen": args.zenoh_listen,
         "zenoh.connect": args.zenoh_connect, "mavlink.gcs_urls": args.gcs,

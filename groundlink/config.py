@@ -35,7 +35,7 @@ from groundlink.behaviours import load_library
 from groundlink.chain import LiveConfig
 from groundlink.profile import load_profile
 from payload.adapters.mavlink_signing import SigningSettings
-from payload.config import ConfigError, OriginSection, ZenohSection
+from payload.config import ConfigError, OriginSection, ZenohSection, section_tables
 from payload.keys import KeySpaceError, swarm_prefix
 
 __all__ = [
@@ -356,20 +356,7 @@ def parse_config(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = 
     """A :class:`Config` from a parsed TOML table and ``overrides`` ``{"section.field": value}``
     (flags; they win). Raises :class:`ConfigError` naming the first bad field. The profile and the
     behaviour library are loaded here too, so that a bad one is refused before the process starts."""
-    if not isinstance(data, Mapping):
-        raise ConfigError("config", data, "must be a table")
-    tables: dict[str, dict[str, Any]] = {}
-    for name, table in data.items():
-        if name not in _SECTIONS:
-            raise ConfigError(name, table, f"unknown section (known: {', '.join(_SECTIONS)})")
-        if not isinstance(table, Mapping):
-            raise ConfigError(name, table, "must be a table ([section])")
-        tables[name] = dict(table)
-    for dotted, value in (overrides or {}).items():
-        section, _, key = dotted.partition(".")
-        if section not in _SECTIONS or not key:
-            raise ConfigError(dotted, value, "not a section.field")
-        tables.setdefault(section, {})[key] = value
+    tables = section_tables(data, overrides, _SECTIONS)
     built = {name: _build(name, cls, tables.get(name, {})) for name, cls in _SECTIONS.items()}
     config = Config(**built)
     config.recognition.live_config()

@@ -18,10 +18,9 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
-import tomllib
 from typing import Any
 
-from payload.config import ConfigError, load_config
+from payload.config import ConfigError, load_config, set_flag_overrides
 from payload.logs import setup_logging
 
 EXIT_OK, EXIT_FAILURE, EXIT_CONFIG = 0, 1, 2
@@ -49,21 +48,9 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _toml_value(text: str) -> Any:
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text  # a bare word: a string
-
-
 def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
     """``{"section.field": value}`` from the parsed flags (ConfigError for a malformed one)."""
-    out: dict[str, Any] = {}
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        if not sep or "." not in key:
-            raise ConfigError("--set", item, "must be SECTION.FIELD=VALUE")
-        out[key.strip()] = _toml_value(value.strip())
+    out = set_flag_overrides(args.set)
     simple = {
         "uav.id": args.uav_id,
         "uav.swarm": args.swarm,

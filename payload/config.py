@@ -463,23 +463,47 @@ def _raise(field_name: str, value: object, reason: str):
     raise ConfigError(field_name, value, reason)
 
 
-def parse_config(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> Config:
-    """A :class:`Config` from a parsed TOML table and ``overrides`` ``{"section.field": value}``
-    (command-line flags; they win). Raises :class:`ConfigError` naming the first bad field."""
+
+def section_tables(data: Mapping[str, Any], overrides: Mapping[str, Any] | None,
+                   sections: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """The TOML ``data``'s tables by section name, with ``{"section.field": value}`` overrides laid
+    over them; an unknown section, a non-table or a malformed override is a :class:`ConfigError`.
+    Shared by the payload's and the ground link's configurations."""
     if not isinstance(data, Mapping):
         raise ConfigError("config", data, "must be a table")
     tables: dict[str, dict[str, Any]] = {}
     for name, table in data.items():
-        if name not in _SECTIONS:
-            raise ConfigError(name, table, f"unknown section (known: {', '.join(_SECTIONS)})")
+        if name not in sections:
+            raise ConfigError(name, table, f"unknown section (known: {', '.join(sections)})")
         if not isinstance(table, Mapping):
             raise ConfigError(name, table, "must be a table ([section])")
         tables[name] = dict(table)
     for dotted, value in (overrides or {}).items():
         section, _, key = dotted.partition(".")
-        if section not in _SECTIONS or not key:
+        if section not in sections or not key:
             raise ConfigError(dotted, value, "not a section.field")
         tables.setdefault(section, {})[key] = value
+    return tables
+
+
+def set_flag_overrides(items: list[str]) -> dict[str, Any]:
+    """``{"section.field": value}`` from ``--set SECTION.FIELD=VALUE`` flags, VALUE in TOML syntax (a
+    bare word is a string); a malformed flag is a :class:`ConfigError`."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or "." not in key:
+            raise ConfigError("--set", item, "must be SECTION.FIELD=VALUE")
+        try:
+            out[key.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key.strip()] = value.strip()
+    return out
+
+def parse_config(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> Config:
+    """A :class:`Config` from a parsed TOML table and ``overrides`` ``{"section.field": value}``
+    (command-line flags; they win). Raises :class:`ConfigError` naming the first bad field."""
+    tables = section_tables(data, overrides, _SECTIONS)
     for section, key in _REQUIRED:
         if key not in tables.get(section, {}):
             raise ConfigError(f"{section}.{key}", None, "required (no default)")
