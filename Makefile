@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint bench install clean
+.PHONY: demo test test-long lint bench install clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,7 +19,13 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -m "not long"
+
+# The long fault and endurance tests (network namespaces with nftables loss, kill loops). Needs root
+# (network namespaces); installs nftables from Debian's packages when `nft` is missing.
+test-long: $(STAMP)
+	command -v nft >/dev/null || (apt-get update -qq && apt-get install -y -qq nftables)
+	$(PY) -m pytest -q -m long
 
 bench: $(STAMP)
 	$(PY) -m pip install --quiet -e '.[test,bench]'
