@@ -37,7 +37,10 @@ import numpy as np
 
 from payload.maths.frames import NED_TO_ENU
 
-__all__ = ["METHODS", "enu_to_spherical", "spherical_to_enu", "spherical_to_ground", "spherical_to_sensor"]
+__all__ = [
+    "METHODS", "enu_to_spherical", "spherical_to_enu", "spherical_to_ground", "spherical_to_local",
+    "spherical_to_sensor",
+]
 
 METHODS = ("debiased", "linearised")
 
@@ -63,11 +66,39 @@ def spherical_to_ground(
         method: ``"debiased"`` (default) or ``"linearised"`` (module docstring).
 
     Returns:
-        ``(offset_xy, cov)``: (n, 2) ENU (East, North) offsets in metres and (n, 2, 2) covariances.
+        ``(offset_xy, cov)``: (n, 2) ENU (East, North) offsets in metres and (n, 2, 2) covariances:
+        the horizontal part of :func:`spherical_to_local` (the vertical coordinate dropped, as eq. 5
+        does; :mod:`payload.maths.ground_constraint` uses it instead).
 
     Raises:
         ValueError: a shape, a non-finite value, range <= 0, a negative sigma, a rotation that is
             not orthonormal, or an unknown method (names the argument and the reason).
+    """
+    offset, cov = spherical_to_local(range_m, azimuth_rad, elevation_rad, sigma_range_m,
+                                     sigma_azimuth_rad, sigma_elevation_rad, rotation_sensor_to_enu, method)
+    return offset[:, :2], np.ascontiguousarray(cov[:, :2, :2])
+
+
+def spherical_to_local(
+    range_m: np.ndarray,
+    azimuth_rad: np.ndarray,
+    elevation_rad: np.ndarray,
+    sigma_range_m: np.ndarray | float,
+    sigma_azimuth_rad: np.ndarray | float,
+    sigma_elevation_rad: np.ndarray | float,
+    rotation_sensor_to_enu: np.ndarray | None = None,
+    method: str = "debiased",
+) -> tuple[np.ndarray, np.ndarray]:
+    """Three-dimensional ENU offset of each detection from its sensor, with its covariance.
+
+    The same conversions as :func:`spherical_to_ground` (module docstring), mapped through the whole
+    rotation ``C`` rather than its horizontal rows: ``p = C p_s``, ``P = C cov_s C^T``.
+
+    Returns:
+        ``(offset_enu, cov)``: (n, 3) ENU offsets in metres and (n, 3, 3) symmetric covariances.
+
+    Raises:
+        ValueError: as :func:`spherical_to_ground`.
     """
     if method not in METHODS:
         raise ValueError(f"method={method!r}: expected one of {METHODS}")
@@ -76,7 +107,7 @@ def spherical_to_ground(
     sr = _sigma("sigma_range_m", sigma_range_m, n)
     sa = _sigma("sigma_azimuth_rad", sigma_azimuth_rad, n)
     se = _sigma("sigma_elevation_rad", sigma_elevation_rad, n)
-    A = _rotation(rotation_sensor_to_enu, n)[..., :2, :]  # (2, 3) or (n, 2, 3)
+    C = _rotation(rotation_sensor_to_enu, n)  # (3, 3) or (n, 3, 3)
 
     ca, sa_, ce, se_ = np.cos(a), np.sin(a), np.cos(e), np.sin(e)
     if method == "linearised":
@@ -90,8 +121,8 @@ def spherical_to_ground(
     else:
         mean_s, cov_s = _debiased_sensor(r, ca, sa_, ce, se_, sr, sa, se)
 
-    offset = np.einsum("...ij,...j->...i", A, mean_s) if A.ndim == 3 else mean_s @ A.T
-    cov = A @ cov_s @ np.swapaxes(A, -1, -2)
+    offset = np.einsum("...ij,...j->...i", C, mean_s) if C.ndim == 3 else mean_s @ C.T
+    cov = C @ cov_s @ np.swapaxes(C, -1, -2)
     return offset, 0.5 * (cov + np.swapaxes(cov, -1, -2))
 
 
