@@ -462,7 +462,8 @@ class PayloadApp:
         self._pose_ok = True
         self._stale_since_ok = 0
         try:
-            z, R = detections_to_ground(batch, sensor_pos, rotation, cfg.sensor.conversion)
+            z, R = detections_to_ground(batch, sensor_pos, rotation, cfg.sensor.conversion,
+                                        cfg.sensor.ground_z_enu(cfg.origin), cfg.sensor.sigma_height_m)
         except ValueError as exc:
             self._refuse_detections("bad_pose", str(exc))
             return

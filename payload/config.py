@@ -330,15 +330,36 @@ class ZenohSection:
         )
 
 
+GROUND_MODELS = ("flat", "none")
+
+
 @dataclass(frozen=True)
 class SensorSection:
     """``[sensor]``: ``conversion`` of detections to the ground plane, ``debiased`` or ``linearised``
-    (payload.maths.measurement, eq. 5-6)."""
+    (payload.maths.measurement, eq. 5-6); ``ground``: ``"flat"`` (a ground vehicle is on flat ground at
+    ``ground_alt_m``, metres like ``[origin] alt_m``, default the origin's altitude; its height below
+    the sensor is a measurement too, to within ``sigma_height_m``: payload.maths.ground_constraint) or
+    ``"none"`` (the paper's eq. 5: the vertical coordinate dropped)."""
 
     conversion: str = "debiased"
+    ground: str = "flat"
+    ground_alt_m: float | None = None
+    sigma_height_m: float = 1.0
 
     def __post_init__(self) -> None:
         _choice("sensor.conversion", self.conversion, METHODS)
+        _choice("sensor.ground", self.ground, GROUND_MODELS)
+        if self.ground_alt_m is not None:
+            object.__setattr__(self, "ground_alt_m",
+                               _number("sensor.ground_alt_m", self.ground_alt_m, -1000.0, 1.0e4))
+        object.__setattr__(self, "sigma_height_m",
+                           _number("sensor.sigma_height_m", self.sigma_height_m, 0.0, 1.0e3))
+
+    def ground_z_enu(self, origin: OriginSection) -> float | None:
+        """The ground's ENU height (m) under ``origin`` for the flat model, None for ``"none"``."""
+        if self.ground == "none":
+            return None
+        return 0.0 if self.ground_alt_m is None else self.ground_alt_m - origin.alt_m
 
 
 @dataclass(frozen=True)
