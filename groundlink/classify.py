@@ -10,10 +10,12 @@ left out), else ``sigma_x,sigma_y`` (m), else ``sigma`` (m); an empty cell falls
 ``--position-sigma`` (default 4 m, the CI-fused error of Table 1). Other columns are ignored.
 
 Bad rows are refused with the line number and the reason, on stderr (the first 50, then a count by
-reason), and the rest are kept: a wrong number of fields, an empty track_id, a t, x, y or covariance
-value that is not a finite number, a std <= 0 or a covariance that is not positive definite, a row less
-than half a period after the previous row of its track (a duplicate). A header without the required
-columns, an unreadable file or a bad profile or library stops the run (exit 2).
+reason), and the rest are kept: a wrong number of fields, an empty track_id or one that is not UTF-8
+text, a t, x, y or covariance value that is not a finite number, a std <= 0 or a covariance that is not
+positive definite, a row less than half a period after the previous row of its track (a duplicate), a
+row the CSV reader refuses (a field over its size limit). A UTF-8 byte-order mark and CRLF line ends are
+accepted. A header without the required columns, an unreadable file or a bad profile or library stops
+the run (exit 2).
 
 Timing (groundlink.chain.grid_segments). Rows are put on the nominal grid (``--period``, 0.5 s); jitter
 up to a quarter period is absorbed by the filter, a drifting clock re-anchors the grid; gaps up to
@@ -73,6 +75,7 @@ from payload.wire.header import MAX_T_S
 REQUIRED = ("track_id", "t", "x", "y")
 COVARIANCE_SETS = (("sxx", "sxy", "syy"), ("sigma_x", "sigma_y"), ("sigma",))
 MAX_REPORTED = 50  # refused rows printed one by one; beyond, a count by reason
+MAX_BRIDGED_STEPS = 200  # --max-gap / --period: grid steps a gap may bridge (2 Hz: 100 s)
 THROUGHPUT_NOTE = (
     "Throughput, measured on a shared 2-core machine (load ~4) with 200 ten-minute tracks at 2 Hz "
     "(33.4 track-hours, 240,200 rows): --profile paper --behaviours paper 4.0 track-hours/s (8.3 s); "
@@ -133,17 +136,51 @@ _LIMITS = {"t": (-MAX_T_S, MAX_T_S), "x": (-1.0e7, 1.0e7), "y": (-1.0e7, 1.0e7)}
 _COVARIANCE_LIMIT = 1.0e8
 
 
+_SHOWN_CHARS = 40  # a refused cell is quoted up to this many characters
+
+
+def _shown(text: str) -> str:
+    """``repr`` of a cell for a message, cut to _SHOWN_CHARS (a 100 kB cell makes no readable line)."""
+    if len(text) <= _SHOWN_CHARS:
+        return repr(text)
+    return f"{text[:_SHOWN_CHARS]!r}... ({len(text)} characters)"
+
+
 def _number(text: str, name: str) -> float:
     try:
         v = float(text)
     except ValueError:
-        raise ValueError(f"{name}={text!r}: not a number") from None
+        raise ValueError(f"{name}={_shown(text)}: not a number") from None
     if not math.isfinite(v):
-        raise ValueError(f"{name}={text!r}: not finite")
+        raise ValueError(f"{name}={_shown(text)}: not finite")
     lo, hi = _LIMITS.get(name, (-_COVARIANCE_LIMIT, _COVARIANCE_LIMIT))
     if not lo <= v <= hi:
-        raise ValueError(f"{name}={text!r}: outside [{lo:g}, {hi:g}]")
+        raise ValueError(f"{name}={_shown(text)}: outside [{lo:g}, {hi:g}]")
     return v
+
+
+def _not_text(s: str) -> bool:
+    """True when ``s`` holds a lone surrogate: bytes that were not UTF-8 (read with surrogateescape),
+    which no output can be written with."""
+    try:
+        s.encode("utf-8")
+    except UnicodeEncodeError:
+        return True
+    return False
+
+
+def _rows(reader):
+    """The reader's rows (lists of str); a row it refuses (csv.Error: a field over the size limit) comes
+    as a Refusal instead, and reading goes on with the next line."""
+    while True:
+        try:
+            row = next(reader)
+        except StopIteration:
+            return
+        except csv.Error as exc:
+            yield Refusal(reader.line_num, f"not a CSV row ({exc})", "csv")
+            continue
+        yield row
 
 
 def read_tracks(lines, source: str = "<input>") -> tuple[Table, list[Refusal], int]:
@@ -155,8 +192,13 @@ def read_tracks(lines, source: str = "<input>") -> tuple[Table, list[Refusal], i
         InputError: no header, or a required column missing.
     """
     reader = csv.reader(lines)
+    rows = _rows(reader)
     header = None
-    for header in reader:
+    for header in rows:
+        if isinstance(header, Refusal):
+            raise InputError(f"{source}:{header.line}: header: {header.reason}")
+        if header and header[0].startswith("\ufeff"):  # a UTF-8 byte-order mark (Excel's "CSV UTF-8")
+            header[0] = header[0][1:]
         if any(c.strip() for c in header):
             break
     else:
@@ -179,7 +221,11 @@ def read_tracks(lines, source: str = "<input>") -> tuple[Table, list[Refusal], i
     line_no: list[int] = []
     refused: list[Refusal] = []
     seen = 0
-    for row in reader:
+    for row in rows:
+        if isinstance(row, Refusal):
+            seen += 1
+            refused.append(row)
+            continue
         if not row or (len(row) == 1 and not row[0].strip()):
             continue  # blank line
         seen += 1
@@ -190,6 +236,9 @@ def read_tracks(lines, source: str = "<input>") -> tuple[Table, list[Refusal], i
         tid = row[i_id].strip()
         if not tid:
             refused.append(Refusal(ln, "track_id: empty", "track_id"))
+            continue
+        if _not_text(tid):
+            refused.append(Refusal(ln, f"track_id={_shown(tid)}: not UTF-8 text", "track_id"))
             continue
         try:
             ts = row[i_t].strip()
@@ -461,6 +510,9 @@ def _check_args(args) -> None:
             raise InputError(f"{name}={v}: must be a finite number > 0")
     if not (math.isfinite(args.max_gap) and args.max_gap >= args.period):
         raise InputError(f"--max-gap={args.max_gap}: must be >= --period ({args.period})")
+    if args.max_gap > MAX_BRIDGED_STEPS * args.period:
+        raise InputError(f"--max-gap={args.max_gap}: bridges more than {MAX_BRIDGED_STEPS} periods of "
+                         f"--period={args.period} (each grid step costs the filter memory and time)")
     if not (math.isfinite(args.min_absence) and args.min_absence >= 0):
         raise InputError(f"--min-absence={args.min_absence}: must be >= 0")
     if args.jobs < 1:
@@ -480,7 +532,7 @@ def run(args: argparse.Namespace) -> int:
         profile = load_profile(args.profile)
         behaviours = load_library(args.behaviours)
         try:
-            with open(args.input, encoding="utf-8", newline="") as f:
+            with open(args.input, encoding="utf-8", errors="surrogateescape", newline="") as f:
                 table, refused, seen = read_tracks(f, str(args.input))
         except OSError as exc:
             raise InputError(f"{args.input}: cannot read ({exc.strerror})") from exc
