@@ -134,13 +134,46 @@ def classify(
     p = np.asarray(xy, float)
     if t.ndim != 1 or p.shape != (t.shape[0], 2):
         raise ValueError(f"t_s {t.shape} and xy {p.shape}: expected (K,) and (K, 2)")
-    K = t.shape[0]
+    if profile.method == "significance":
+        states, covs = _check_state_inputs(t.shape[0], states, covs)
+    else:
+        states = covs = None
+    return classify_many(t[None], p[None], profile, None if states is None else states[None],
+                         None if covs is None else covs[None])[0]
+
+
+def classify_many(
+    t_s: np.ndarray,
+    xy: np.ndarray,
+    profile,
+    states: np.ndarray | None = None,
+    covs: np.ndarray | None = None,
+) -> np.ndarray:
+    """:func:`classify` of n tracks of equal length at once, every track alone (row i of the result is
+    ``classify(t_s[i], xy[i], profile, states[i], covs[i])``; the live ground link's batched tick).
+
+    Args:
+        t_s: (n, K) strictly increasing times per track, s; xy: (n, K, 2) positions, ENU m.
+        states: optional (n, K, 6); covs: optional (n, K, 6, 6).
+    Returns:
+        (n, K) int8 modes (see :func:`classify`).
+    """
+    t = np.asarray(t_s, float)
+    p = np.asarray(xy, float)
+    if t.ndim != 2 or p.shape != (*t.shape, 2):
+        raise ValueError(f"t_s {t.shape} and xy {p.shape}: expected (n, K) and (n, K, 2)")
+    n, K = t.shape
+    if states is not None and np.shape(states) != (n, K, 6):
+        raise ValueError(f"states has shape {np.shape(states)}: expected ({n}, {K}, 6) "
+                         "[x, vx, ax, y, vy, ay]")
+    if covs is not None and np.shape(covs) != (n, K, 6, 6):
+        raise ValueError(f"covs has shape {np.shape(covs)}: expected ({n}, {K}, 6, 6)")
     if profile.method == "paper":
-        out = np.full(K, UNDEFINED, dtype=np.int8)
+        out = np.full((n, K), UNDEFINED, dtype=np.int8)
         N = profile.window.samples
         if K >= N:
             fit = window_fit(t, p, window=N, virtual_factor=profile.window.virtual_factor)
-            out[N - 1 :] = classify_windows_paper(
+            out[:, N - 1 :] = classify_windows_paper(
                 fit, profile.stop.speed_mps, profile.turn.yaw_rate_radps, profile.forward.deadband_mps2
             )
         return out
@@ -155,27 +188,24 @@ def classify(
 def sample_kinematics(
     t_s: np.ndarray, xy: np.ndarray, window: int = 4, virtual_factor: int = 5
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Per-sample velocity and acceleration (K, 2) from the cubic window fit (eq. 31-32).
+    """Per-sample velocity and acceleration (K, 2) from the cubic window fit (eq. 31-32); or of n
+    tracks at once: ``t_s`` (n, K), ``xy`` (n, K, 2) give (n, K, 2).
 
     Sample k takes the window in which it is the second sample (an interior point, less noisy than an
     end point); the first sample takes the first window, the last samples the last window.
     """
-    K = t_s.shape[0]
+    K = t_s.shape[-1]
     if window > K:
-        v = np.zeros((K, 2))
+        v = np.zeros(xy.shape)
         if K >= 2:
-            v[:] = (xy[-1] - xy[0]) / (t_s[-1] - t_s[0])
-        return v, np.zeros((K, 2))
+            v[:] = ((xy[..., -1, :] - xy[..., 0, :]) / (t_s[..., -1] - t_s[..., 0])[..., None])[..., None, :]
+        return v, np.zeros(xy.shape)
     fit = window_fit(t_s, xy, window=window, virtual_factor=virtual_factor)
     W = fit.n_windows
-    vel = np.empty((K, 2))
-    acc = np.empty((K, 2))
     k = np.arange(K)
     w = np.clip(k - 1, 0, W - 1)
     j = np.clip(k - w, 0, window - 1) * virtual_factor  # the virtual sample on sample k
-    vel[:] = fit.vel[w, j]
-    acc[:] = fit.acc[w, j]
-    return vel, acc
+    return fit.vel[..., w, j, :].copy(), fit.acc[..., w, j, :].copy()
 
 
 def _check_state_inputs(K: int, states, covs) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -195,26 +225,27 @@ def _check_state_inputs(K: int, states, covs) -> tuple[np.ndarray | None, np.nda
 
 
 def _trailing_min(x: np.ndarray, n: int) -> np.ndarray:
-    """min of x[max(0, k - n + 1) .. k] for every k."""
+    """min of x[..., max(0, k - n + 1) .. k] for every k (last axis)."""
     x = np.asarray(x, dtype=float)
-    if x.size == 0:
+    if x.shape[-1] == 0:
         return x.copy()
-    padded = np.concatenate([np.full(n - 1, np.inf), x])
-    return sliding_window_view(padded, n).min(axis=1)
+    padded = np.concatenate([np.full(x.shape[:-1] + (n - 1,), np.inf), x], axis=-1)
+    return sliding_window_view(padded, n, axis=-1).min(axis=-1)
 
 
 def _centred_any(x: np.ndarray, half: int) -> np.ndarray:
-    """any of x[k - half .. k + half] for every k (bool (K,))."""
+    """any of x[..., k - half .. k + half] for every k (bool, last axis)."""
     return _centred_any_max(x.astype(float), half) > 0
 
 
 def _centred_any_max(x: np.ndarray, half: int) -> np.ndarray:
-    """max of x[k - half .. k + half] (clipped at the ends) for every k."""
+    """max of x[..., k - half .. k + half] (clipped at the ends) for every k (last axis)."""
     x = np.asarray(x, dtype=float)
-    if x.size == 0:
+    if x.shape[-1] == 0:
         return x.copy()
-    padded = np.concatenate([np.full(half, -np.inf), x, np.full(half, -np.inf)])
-    return sliding_window_view(padded, 2 * half + 1).max(axis=1)
+    pad = np.full(x.shape[:-1] + (half,), -np.inf)
+    padded = np.concatenate([pad, x, pad], axis=-1)
+    return sliding_window_view(padded, 2 * half + 1, axis=-1).max(axis=-1)
 
 
 def decision_lag_samples(profile) -> int:
@@ -232,7 +263,8 @@ def decision_lag_samples(profile) -> int:
 def lane_change_runs(step_m: np.ndarray, z: np.ndarray, gate: np.ndarray, min_step_m: float, z_on: float,
                      z_off: float, sidelobe_samples: int = 0, sidelobe_ratio: float = 0.0,
                      max_run_samples: int = 6) -> np.ndarray:
-    """Lane-change runs from the lateral-step evidence: +1 left, -1 right, 0 none, per sample (K,).
+    """Lane-change runs from the lateral-step evidence: +1 left, -1 right, 0 none, per sample (K,)
+    (or (n, K) for n tracks at once, each row alone).
 
     A run starts where the gate holds, |z| >= z_on and |step| >= min_step_m (a core sample), and extends
     either way while the sign holds, the gate holds, |z| >= z_off and |step| >= min_step_m / 2
@@ -250,29 +282,35 @@ def lane_change_runs(step_m: np.ndarray, z: np.ndarray, gate: np.ndarray, min_st
     ab = np.abs(np.nan_to_num(step_m))
     core = gate & (az >= z_on) & (ab >= min_step_m)
     keep = gate & (az >= z_off) & (ab >= 0.5 * min_step_m)
-    K = z.shape[0]
+    K = z.shape[-1]
     left = np.where(core & (s > 0), ab, 0.0)
     right = np.where(core & (s < 0), ab, 0.0)
     r, w = max_run_samples, sidelobe_samples
     own_l, own_r = _centred_any_max(left, r), _centred_any_max(right, r)
     opp_l, opp_r = _centred_any_max(right, w), _centred_any_max(left, w)  # opposite of a left: right
     lobe = np.where(s > 0, own_l < sidelobe_ratio * opp_l, own_r < sidelobe_ratio * opp_r)
-    out = np.zeros(K, dtype=np.int8)
-    for k in np.flatnonzero(core & ~lobe):
-        sgn = int(s[k])
+    out = np.zeros(z.shape, dtype=np.int8)
+    seeds = core & ~lobe
+    if not seeds.any():
+        return out
+    out2, s2, keep2 = out.reshape(-1, K), s.reshape(-1, K), keep.reshape(-1, K)
+    for i, k in np.argwhere(seeds.reshape(-1, K)).tolist():  # each row in increasing k, as one track
+        o, si, kp = out2[i], s2[i], keep2[i]
+        sgn = int(si[k])
         a = k
-        while a - 1 >= max(0, k - r) and keep[a - 1] and s[a - 1] == sgn and out[a - 1] != -sgn:
+        while a - 1 >= max(0, k - r) and kp[a - 1] and si[a - 1] == sgn and o[a - 1] != -sgn:
             a -= 1
         b = k
-        while b + 1 < min(K, k + r + 1) and keep[b + 1] and s[b + 1] == sgn and out[b + 1] != -sgn:
+        while b + 1 < min(K, k + r + 1) and kp[b + 1] and si[b + 1] == sgn and o[b + 1] != -sgn:
             b += 1
-        out[a : b + 1] = sgn
+        o[a : b + 1] = sgn
     return out
 
 
 def split_double_runs(lane: np.ndarray, xy: np.ndarray, half: int, side: int, double_step_m: float,
                       min_samples: int = 4) -> np.ndarray:
-    """Split a lane-change run that moves two lanes into two lane changes ((K,) copy of ``lane``).
+    """Split a lane-change run that moves two lanes into two lane changes ((K,) copy of ``lane``; or
+    ``lane`` (n, K) with ``xy`` (n, K, 2), each row alone).
 
     Two lane changes the same way in a row (a weave's return and its change to the other side, 3.5 s
     apart) make one run of steps. Its lateral displacement ``D`` is taken across the whole run: the mean
@@ -283,6 +321,10 @@ def split_double_runs(lane: np.ndarray, xy: np.ndarray, half: int, side: int, do
     """
     out = lane.copy()
     if double_step_m <= 0.0:
+        return out
+    if out.ndim == 2:
+        for i in np.flatnonzero(out.any(axis=1)):
+            out[i] = split_double_runs(out[i], xy[i], half, side, double_step_m, min_samples)
         return out
     p = np.asarray(xy, float)
     K = out.shape[0]
@@ -304,71 +346,102 @@ def split_double_runs(lane: np.ndarray, xy: np.ndarray, half: int, side: int, do
     return out
 
 
+def _lateral_steps_many(p: np.ndarray, Pp: np.ndarray | None, Pv: np.ndarray | None, dt: np.ndarray, lc,
+                        half: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """groundlink.maths.lateral.lateral_steps of each track (row) alone: step_m, z, heading_change_rad
+    (n, K). One track is one call; n tracks of one sampling interval are one call on their rows laid end
+    to end (each row about its own mean position: the statistic is a difference of positions), the
+    samples whose centred window reaches into a neighbouring row set to NaN as a track's first and last
+    ``half`` samples are."""
+    n, K = p.shape[:2]
+
+    def call(xy, P, V, d):
+        ev = lateral_steps(xy, P, half, lc.exclude_samples, lc.gap_samples, lc.side_samples,
+                           lc.error_inflation, lc.position_sigma_m, V, lc.error_correlation_s, d)
+        return ev.step_m, ev.z, ev.heading_change_rad
+
+    if n == 1:
+        return tuple(a[None] for a in call(p[0], None if Pp is None else Pp[0], None if Pv is None else Pv[0],
+                                           float(dt[0])))
+    out = [np.full((n, K), np.nan) for _ in range(3)]
+    inside = np.zeros(K, dtype=bool)
+    inside[half : K - half] = True
+    for d in np.unique(dt):
+        rows = np.flatnonzero(dt == d)
+        xy = (p[rows] - p[rows].mean(axis=1, keepdims=True)).reshape(-1, 2)
+        P = None if Pp is None else Pp[rows].reshape(-1, 2, 2)
+        V = None if Pv is None else Pv[rows].reshape(-1, 2, 2)
+        for o, v in zip(out, call(xy, P, V, float(d)), strict=True):
+            o[rows] = np.where(inside, v.reshape(rows.size, K), np.nan)
+    return out[0], out[1], out[2]
+
+
 def _classify_significance(t, p, profile, states, covs) -> np.ndarray:
-    K = t.shape[0]
-    states, covs = _check_state_inputs(K, states, covs)
+    """The significance method (module docstring) of n tracks (rows) at once: t (n, K), p (n, K, 2),
+    states (n, K, 6) or None, covs (n, K, 6, 6) or None -> (n, K) int8."""
+    n, K = t.shape
+    for name, a in (("states", states), ("covs", covs)):
+        if a is not None and not np.isfinite(a).all():
+            raise ValueError(f"{name}: must be finite")
     fw = profile.forward
     if states is not None:
-        vel = states[:, [1, 4]]
-        acc = states[:, [2, 5]]
+        vel = states[..., [1, 4]]
+        acc = states[..., [2, 5]]
     else:
         vel, acc = sample_kinematics(t, p, profile.window.samples, profile.window.virtual_factor)
     if covs is not None:
-        Pv = covs[:, [1, 4]][:, :, [1, 4]]
-        Pa = covs[:, [2, 5]][:, :, [2, 5]]
-        Pp = covs[:, [0, 3]][:, :, [0, 3]]
+        Pv = covs[..., [1, 4], :][..., [1, 4]]
+        Pa = covs[..., [2, 5], :][..., [2, 5]]
+        Pp = covs[..., [0, 3], :][..., [0, 3]]
     else:
-        Pv = np.broadcast_to(np.eye(2) * fw.velocity_sigma_mps**2, (K, 2, 2))
-        Pa = np.broadcast_to(np.eye(2) * fw.accel_sigma_mps2**2, (K, 2, 2))
+        Pv = np.broadcast_to(np.eye(2) * fw.velocity_sigma_mps**2, (n, K, 2, 2))
+        Pa = np.broadcast_to(np.eye(2) * fw.accel_sigma_mps2**2, (n, K, 2, 2))
         Pp = None
     speed, _, a_f = driving_quantities(vel, acc)
     ok = speed > _EPS
-    vhat = np.where(ok[:, None], vel / np.where(ok, speed, 1.0)[:, None], np.array([1.0, 0.0]))
-    nhat = np.stack([-vhat[:, 1], vhat[:, 0]], axis=1)
-    speed_std = np.sqrt(np.einsum("kc,kcd,kd->k", vhat, Pv, vhat))
-    cross_std = np.sqrt(np.einsum("kc,kcd,kd->k", nhat, Pv, nhat))
-    af_std = np.sqrt(np.einsum("kc,kcd,kd->k", vhat, Pa, vhat))
-    heading = np.unwrap(np.arctan2(vel[:, 1], vel[:, 0]))
+    vhat = np.where(ok[..., None], vel / np.where(ok, speed, 1.0)[..., None], np.array([1.0, 0.0]))
+    nhat = np.stack([-vhat[..., 1], vhat[..., 0]], axis=-1)
+    speed_std = np.sqrt(np.einsum("nkc,nkcd,nkd->nk", vhat, Pv, vhat))
+    cross_std = np.sqrt(np.einsum("nkc,nkcd,nkd->nk", nhat, Pv, nhat))
+    af_std = np.sqrt(np.einsum("nkc,nkcd,nkd->nk", vhat, Pa, vhat))
+    heading = np.unwrap(np.arctan2(vel[..., 1], vel[..., 0]), axis=-1)
     heading_std = cross_std / np.maximum(speed, 0.1)
 
-    modes = np.full(K, ACCELERATING, dtype=np.int8)
-
-    # forward modes from significant a_f signs over the trailing window
+    # forward modes from significant a_f signs over the trailing window: only + (or none) 4, only - 5,
+    # both 6 when the first nonzero sign is + else 3
     sig = np.where(np.abs(a_f) > np.maximum(fw.deadband_mps2, fw.sigma * af_std), np.sign(a_f), 0.0)
-    for k in range(K):
-        s = sig[max(0, k - fw.window_samples + 1) : k + 1]
-        nz = s[s != 0]
-        if nz.size == 0 or (nz > 0).all():
-            modes[k] = ACCELERATING
-        elif (nz < 0).all():
-            modes[k] = DECELERATING
-        else:
-            modes[k] = CLOSING_GAP if nz[0] > 0 else WIDENING_GAP
+    w = fw.window_samples
+    win = sliding_window_view(np.concatenate([np.zeros((n, w - 1)), sig], axis=1), w, axis=1)  # (n, K, w)
+    pos, neg = (win > 0).any(axis=-1), (win < 0).any(axis=-1)
+    first = np.take_along_axis(win, np.argmax(win != 0, axis=-1)[..., None], axis=-1)[..., 0]
+    modes = np.where(~neg, ACCELERATING, np.where(~pos, DECELERATING,
+                                                  np.where(first > 0, CLOSING_GAP, WIDENING_GAP)))
+    modes = modes.astype(np.int8)
 
     # lane changes: steps of the lateral offset from the local road line (groundlink.maths.lateral)
     lc = profile.lane_change
     half = lc.window_samples // 2
-    dt = float(np.median(np.diff(t))) if K > 1 else 0.5
-    ev = lateral_steps(p, Pp, half, lc.exclude_samples, lc.gap_samples, lc.side_samples, lc.error_inflation,
-                       lc.position_sigma_m, Pv if covs is not None else None, lc.error_correlation_s, dt)
+    dt = np.median(np.diff(t, axis=1), axis=1) if K > 1 else np.full(n, 0.5)
+    step_m, z, heading_change = _lateral_steps_many(p, Pp, Pv if covs is not None else None, dt, lc, half)
     # turns first: a lane change is not looked for in a window that holds a turn
     tn = profile.turn
     lag = tn.window_samples - 1
-    turn = np.zeros(K, dtype=bool)
-    d_heading = np.zeros(K)
+    turn = np.zeros((n, K), dtype=bool)
+    d_heading = np.zeros((n, K))
     if lag < K:
-        d_std = np.full(K, np.inf)
-        d_heading[lag:] = heading[lag:] - heading[:-lag] if lag else 0.0
-        d_std[lag:] = np.hypot(heading_std[lag:], heading_std[:-lag] if lag else heading_std[lag:])
+        d_std = np.full((n, K), np.inf)
+        d_heading[:, lag:] = heading[:, lag:] - heading[:, :-lag] if lag else 0.0
+        before = heading_std[:, :-lag] if lag else heading_std[:, lag:]
+        d_std[:, lag:] = np.hypot(heading_std[:, lag:], before)
         fast = _trailing_min(speed, tn.window_samples) >= tn.min_speed_mps
         turn = fast & (np.abs(d_heading) >= np.maximum(np.radians(tn.heading_change_deg), tn.sigma * d_std))
     span = 2 * half + 1
     turn_near = _centred_any(turn, half)
     min_speed_lc = -_centred_any_max(-speed, half)
-    bend = np.abs(np.nan_to_num(ev.heading_change_rad, nan=np.inf))
+    bend = np.abs(np.nan_to_num(heading_change, nan=np.inf))
     straight = bend <= np.radians(lc.max_heading_change_deg)
     gate = straight & (min_speed_lc >= lc.min_speed_mps) & ~turn_near & (span <= K)
-    lane = lane_change_runs(ev.step_m, ev.z, gate, lc.min_step_m, lc.z_on, lc.z_off, lc.sidelobe_samples,
+    lane = lane_change_runs(step_m, z, gate, lc.min_step_m, lc.z_on, lc.z_off, lc.sidelobe_samples,
                             lc.sidelobe_ratio, lc.max_run_samples)
     lane = split_double_runs(lane, p, half, lc.side_samples, lc.double_step_m)
     modes[lane > 0] = LEFT_LANE_CHANGE
