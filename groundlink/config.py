@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +34,14 @@ from groundlink.behaviours import load_library
 from groundlink.chain import LiveConfig
 from groundlink.profile import load_profile
 from payload.adapters.mavlink_signing import SigningSettings
-from payload.config import ConfigError, OriginSection, ZenohSection, section_tables
+from payload.config import (
+    ConfigError,
+    OriginSection,
+    ZenohSection,
+    parse_toml_text,
+    read_config_text,
+    section_tables,
+)
 from payload.keys import KeySpaceError, swarm_prefix
 
 __all__ = [
@@ -157,6 +163,8 @@ class MavlinkSection:
                     raise
                 raise ConfigError(f"mavlink.gcs_urls[{i}]", url, _reason(exc)) from None
         object.__setattr__(self, "gcs_urls", tuple(self.gcs_urls))
+        if isinstance(self.uavs, str) or not isinstance(self.uavs, list | tuple):
+            raise ConfigError("mavlink.uavs", self.uavs, "must be a list of tables [[mavlink.uavs]]")
         object.__setattr__(self, "uavs", tuple(self._uav(i, u, self) for i, u in enumerate(self.uavs)))
         _bool("mavlink.roi", self.roi)
         if self.roi_level not in ROI_LEVELS:
@@ -370,13 +378,5 @@ def load_config(path: str | Path | None, overrides: Mapping[str, Any] | None = N
     """
     data: dict[str, Any] = {}
     if path is not None:
-        p = Path(path)
-        try:
-            text = p.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ConfigError("config", str(p), f"cannot be read ({exc})") from None
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError("config", str(p), f"not valid TOML ({exc})") from None
+        data = parse_toml_text(read_config_text(path), "config", str(path))
     return parse_config(data, overrides)

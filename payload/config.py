@@ -57,6 +57,8 @@ __all__ = [
     "load_config",
     "parse_config",
     "parse_mavlink_url",
+    "parse_toml_text",
+    "read_config_text",
 ]
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
@@ -72,7 +74,57 @@ class ConfigError(ValueError):
         self.field = field_name
         self.value = value
         self.reason = reason
-        super().__init__(f"{field_name}: {value!r}: {reason}")
+        shown = field_name if field_name.isprintable() else repr(field_name)  # one line, whatever the key
+        super().__init__(f"{shown}: {_shown(value)}: {reason}")
+
+
+MAX_SHOWN_CHARS = 200  # a refused value is quoted up to this many characters
+
+
+def _shown(value: object) -> str:
+    """``repr`` of a refused value for a message, cut to MAX_SHOWN_CHARS."""
+    text = repr(value)
+    return text if len(text) <= MAX_SHOWN_CHARS else f"{text[:MAX_SHOWN_CHARS]}... ({len(text)} characters)"
+
+
+MAX_CONFIG_BYTES = 1 << 20  # a configuration file is a few kB; /dev/zero or a log given by mistake is not
+
+
+def read_config_text(path: str | Path, field_name: str = "config") -> str:
+    """The UTF-8 text of a configuration file, at most MAX_CONFIG_BYTES (read no further, so that a
+    device or a huge file given by mistake is refused, not read for ever).
+
+    Raises:
+        ConfigError: ``field_name``: unreadable (the OS's reason), too large, or not UTF-8 (its line).
+    """
+    p = Path(path)
+    try:
+        with open(p, "rb") as f:
+            raw = f.read(MAX_CONFIG_BYTES + 1)
+    except OSError as exc:
+        raise ConfigError(field_name, str(p), f"cannot be read ({exc.strerror or exc})") from None
+    except ValueError as exc:  # an embedded NUL in the path
+        raise ConfigError(field_name, str(p), f"cannot be read ({exc})") from None
+    if len(raw) > MAX_CONFIG_BYTES:
+        why = f"larger than {MAX_CONFIG_BYTES} bytes: not a configuration file"
+        raise ConfigError(field_name, str(p), why)
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        why = f"line {line}: not UTF-8 text (byte {raw[exc.start]:#04x})"
+        raise ConfigError(field_name, str(p), why) from None
+
+
+def parse_toml_text(text: str, field_name: str = "config", value: object = None) -> dict[str, Any]:
+    """``tomllib.loads`` with every failure a ConfigError: the syntax error with tomllib's line and
+    column, or nesting too deep for the parser (tomllib recurses: ``a = [[[[...]]]]``)."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(field_name, value, f"not valid TOML ({exc})") from None
+    except RecursionError:
+        raise ConfigError(field_name, value, "not valid TOML (arrays or tables nested too deeply)") from None
 
 
 # ----------------------------------------------------------------------------- value checks
@@ -519,6 +571,8 @@ def set_flag_overrides(items: list[str]) -> dict[str, Any]:
             out[key.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
         except tomllib.TOMLDecodeError:
             out[key.strip()] = value.strip()
+        except RecursionError:
+            raise ConfigError("--set", item, "VALUE nested too deeply") from None
     return out
 
 def parse_config(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> Config:
@@ -540,13 +594,5 @@ def load_config(path: str | Path | None, overrides: Mapping[str, Any] | None = N
     """
     data: dict[str, Any] = {}
     if path is not None:
-        p = Path(path)
-        try:
-            text = p.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ConfigError("config", str(p), f"cannot be read ({exc})") from None
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError("config", str(p), f"not valid TOML ({exc})") from None
+        data = parse_toml_text(read_config_text(path), "config", str(path))
     return parse_config(data, overrides)
