@@ -26,6 +26,13 @@ gimbal at a location: COMMAND_INT ``MAV_CMD_DO_SET_ROI_LOCATION`` (195), frame `
 every ``roi_ack_timeout_s`` until a COMMAND_ACK comes back, at most ``roi_attempts`` times; the
 outcome is in :meth:`MavlinkOut.roi_results`.
 
+Security (issue 7, payload.security_events): the first frame of each kind (unsigned, wrongly signed,
+replayed) a link refuses is reported to the ground link's reporter (default the process's, named
+``groundlink``) with the link as its source; every report of that reporter (also rogue tracks and
+alerts seen on Zenoh, groundlink.adapters.zenoh_in) goes out once as STATUSTEXT on every link (the
+GCS links, where the alert console listens, and every UAV), from the service thread
+(``stats['security_reports']``). Later refusals are only counted, in :meth:`MavlinkOut.link_stats`.
+
 A service thread sends the heartbeats, reads every link (heartbeats heard, COMMAND_ACKs), reconnects
 TCP links and flushes their buffers. Every call from the process loop takes one short lock and does
 only non-blocking socket work.
@@ -50,8 +57,9 @@ import groundlink._mavlink2  # noqa: F401  -- MAVLink 2 before pymavlink
 # isort: split
 from groundlink._mavlink2 import mavlink
 from groundlink.adapters.mavlink_links import Endpoint, parse_mavlink_url
-from groundlink.alerts import SendResult, StatusTextIds, chunk_statustext, severity_of
+from groundlink.alerts import MAX_TEXT_CHARS, SendResult, StatusTextIds, chunk_statustext, severity_of
 from payload.adapters.mavlink_signing import SigningSettings
+from payload.security_events import SecurityEvent, SecurityReporter, process_reporter
 from payload.wire.alert import Alert
 
 __all__ = ["HeardSystem", "MavlinkOut", "MavlinkOutConfig", "RoiResult", "UavEndpoint"]
@@ -157,8 +165,14 @@ class MavlinkOut:
 
     name = "mavlink"
 
-    def __init__(self, config: MavlinkOutConfig, clock=time.monotonic):
+    def __init__(
+        self, config: MavlinkOutConfig, clock=time.monotonic, security: SecurityReporter | None = None
+    ):
         self.config = config
+        self.security = security if security is not None else process_reporter()
+        self.security.adopt("groundlink", logging.getLogger("groundlink.security"))
+        self._security_out: deque[SecurityEvent] = deque(maxlen=64)  # told from the service thread
+        self._remove_sink = lambda: None
         self._clock = clock
         self._mav = mavlink.MAVLink(None, srcSystem=config.system_id, srcComponent=config.component_id)
         self._ids = StatusTextIds()
@@ -172,7 +186,8 @@ class MavlinkOut:
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
         self._next_heartbeat = 0.0
-        self.stats = {"statustext_frames": 0, "alerts": 0, "heartbeats": 0, "roi_sent": 0, "acks": 0}
+        self.stats = {"statustext_frames": 0, "alerts": 0, "heartbeats": 0, "roi_sent": 0, "acks": 0,
+                      "security_reports": 0}
 
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self) -> MavlinkOut:
@@ -187,6 +202,11 @@ class MavlinkOut:
         except Exception:
             self._close_links()
             raise
+        for sysid, ep in self._uav.items():
+            self._watch_signing(ep, f"uav {sysid} link ({ep.name})")
+        for ep in self._gcs:
+            self._watch_signing(ep, f"GCS link ({ep.name})")
+        self._remove_sink = self.security.add_sink(self._on_security_event)
         with self._lock:
             for ep in self.endpoints():
                 ep.service()
@@ -195,6 +215,7 @@ class MavlinkOut:
         return self
 
     def stop(self, timeout_s: float = 2.0) -> None:
+        self._remove_sink()
         self._stop.set()
         with contextlib.suppress(OSError):
             self._wake_w.send(b"x")
@@ -217,6 +238,32 @@ class MavlinkOut:
 
     def endpoints(self) -> list[Endpoint]:
         return [*self._gcs, *self._uav.values()]
+
+    # --- security --------------------------------------------------------------------------------
+    def _watch_signing(self, ep: Endpoint, source: str) -> None:
+        def refused(kind: str) -> None:  # on the service thread, inside the parse: only report
+            self.security.report(f"mavlink_{kind}", source, f"{ep.name}: {kind} frame refused")
+
+        ep.signing_gate.on_refusal = refused
+
+    def _on_security_event(self, event: SecurityEvent) -> None:
+        """A sink of the reporter: queued (any thread, perhaps one holding our lock), sent by the service
+        thread."""
+        self._security_out.append(event)
+        self._wake()
+
+    def _tell_security(self) -> None:
+        while self._security_out:  # service thread, lock held
+            event = self._security_out.popleft()
+            text = "".join(c if " " <= c <= "~" else "?" for c in event.text)[:MAX_TEXT_CHARS]
+            chunks = chunk_statustext(text, event.severity, self._ids.next() if len(text) > 50 else 1)
+            frames = [
+                self._pack(self._mav.statustext_encode(c.severity, c.text.encode("ascii"), c.id, c.chunk_seq))
+                for c in chunks
+            ]
+            self.stats["statustext_frames"] += len(frames)
+            self.stats["security_reports"] += 1
+            self._write_all(frames, self.endpoints())
 
     # --- sending ---------------------------------------------------------------------------------
     def _pack(self, msg) -> bytes:
@@ -329,6 +376,7 @@ class MavlinkOut:
                     ep.service()
                     for msg in ep.receive():
                         self._on_message(ep, msg, now)
+                self._tell_security()
                 self._service_roi(now)
                 rd = [ep.sock for ep in self.endpoints() if ep.sock is not None and ep.state == "up"]
                 wr = [ep.sock for ep in self.endpoints() if ep.sock is not None and ep.wants_write()]

@@ -4,12 +4,20 @@ Adapter layer. Subscribes to ``groundwatch/<swarm>/uav/*/tracks/fused`` (payload
 with a bounded, counting queue (payload.adapters.zenoh_bus.Receiver: the zenoh callback only queues);
 the process loop drains it and decodes each sample with :func:`decode_fused`, which refuses anything
 that is not a fused :class:`~payload.wire.TrackBatch` of this swarm published on its own UAV's key.
+
+The bus inspects every sample's identity as it is drained (payload.adapters.zenoh_bus): a batch whose
+body names a UAV other than its key's is told to the operator once (payload.security_events) and
+refused here (``key_mismatch``). The ground link is the only publisher of the swarm's alerts (its
+access control, payload.adapters.zenoh_acl, lets no one else): :class:`FusedTracksIn` also watches
+the alerts key for other sessions' samples, and each is a rogue alert, refused (never taken) and
+reported once (``alert_foreign``) as :meth:`FusedTracksIn.drain` runs.
 """
 
 from __future__ import annotations
 
 from payload import keys, wire
 from payload.adapters.zenoh_bus import Bus, Received
+from payload.security_events import SecurityReporter
 from payload.wire.errors import Reason
 
 __all__ = ["FusedTracksIn", "decode_fused"]
@@ -36,13 +44,23 @@ def decode_fused(key: str, payload: bytes, swarm: str) -> wire.TrackBatch:
 
 class FusedTracksIn:
     """The subscription to the fused tracks of ``swarm`` on an open ``bus`` (``capacity`` samples queued;
-    beyond, the oldest are dropped and counted in ``bus.stats()``)."""
+    beyond, the oldest are dropped and counted in ``bus.stats()``), and the watch on the alerts key
+    (module doc) reporting to ``security`` (default the bus's reporter). ``rogue_alerts`` counts the
+    alerts of other sessions refused."""
 
-    def __init__(self, bus: Bus, swarm: str, capacity: int = 8192):
+    def __init__(self, bus: Bus, swarm: str, capacity: int = 8192, security: SecurityReporter | None = None):
         self.swarm = swarm
         self.key_expr = keys.all_tracks_expr(swarm, "fused")
         self.rx = bus.subscribe(self.key_expr, capacity=capacity)
+        self.security = security if security is not None else bus.security
+        self.alerts_key = keys.alerts_key(swarm)
+        self.rx_alerts = bus.subscribe(self.alerts_key, capacity=64, remote_only=True)
+        self.rogue_alerts = 0
 
     def drain(self, max_items: int | None = None) -> list[Received]:
-        """The queued samples, oldest first (at most ``max_items``)."""
+        """The queued samples, oldest first (at most ``max_items``); refuses and reports rogue alerts."""
+        for s in self.rx_alerts.drain():
+            self.rogue_alerts += 1
+            self.security.report("alert_foreign", s.key,
+                                 f"{len(s.payload)} bytes on {s.key} from another Zenoh session")
         return self.rx.drain(max_items)

@@ -33,6 +33,12 @@ The adapter between the autopilot and the pose buffer (DESIGN.md "MAVLink identi
   non-zero ``id`` and ``chunk_seq`` (an empty terminating chunk when the length is a multiple of
   50), at a bounded rate: a token bucket of ``statustext_burst`` frames refilled at
   ``statustext_rate_hz`` frames/s, a text waiting (bounded queue) until all its chunks may go.
+- **Security** (issue 7): the first refused frame of each kind (unsigned, wrongly signed, replayed)
+  is reported to the link's :class:`~payload.security_events.SecurityReporter` (default the
+  process's): one WARNING and one STATUSTEXT to the autopilot (severity ALERT, WARNING for unsigned),
+  ``GW SECURITY uav2: replayed MAVLink frames refused on autopilot link``; later ones only count. The
+  link is a sink of that reporter: every other security report of the process (tracks naming
+  another UAV, payload.adapters.zenoh_bus) goes to the autopilot too, until :meth:`MavlinkLink.close`.
 - **Liveness** by the wall clock only: no autopilot heartbeat for ``heartbeat_timeout_s`` is a lost
   link (``link_lost``); TCP and serial are closed and opened again every ``reconnect_interval_s``,
   UDP keeps its socket and resumes when heartbeats return.
@@ -63,6 +69,7 @@ from payload.adapters.mavlink_signing import SigningGate, SigningSettings, apply
 from payload.adapters.timesync import ClockMapper
 from payload.maths.frames import euler_to_quaternion
 from payload.pose_buffer import PoseBuffer
+from payload.security_events import SecurityEvent, SecurityReporter, process_reporter
 
 __all__ = [
     "DEFAULT_STREAM_RATES_HZ",
@@ -325,6 +332,7 @@ class MavlinkLink:
         wall: monotonic wall clock for liveness, time-outs and rates (injectable).
         local_clock: our clock for TIMESYNC, seconds (default ``time.time``; the detection clock
             when the mapper's source is ``"timesync"``).
+        security: where refused frames are reported (default the process's reporter).
 
     Attributes:
         state: ``"disconnected"`` (no transport: TCP down), ``"waiting"`` (no autopilot heartbeat
@@ -341,6 +349,7 @@ class MavlinkLink:
         clock_mapper: ClockMapper | None = None,
         wall: Callable[[], float] = time.monotonic,
         local_clock: Callable[[], float] = time.time,
+        security: SecurityReporter | None = None,
     ):
         self.config = config
         self.pose_buffer = pose_buffer
@@ -385,6 +394,11 @@ class MavlinkLink:
         self._stop = threading.Event()
         self._poll_lock = threading.Lock()
         self.signing_gate = SigningGate(config.signing.allow_unsigned if config.signing else False)
+        self.signing_gate.on_refusal = self._on_signing_refusal
+        self.security = security if security is not None else process_reporter()
+        if config.system_id is not None:
+            self.security.adopt(f"uav{config.system_id}", logging.getLogger("payload.security"))
+        self._remove_sink = self.security.add_sink(self._on_security_event)
 
     # --- lifecycle -----------------------------------------------------------------------------
     @property
@@ -414,6 +428,8 @@ class MavlinkLink:
         self.close()
 
     def close(self) -> None:
+        """Close the connection for good (also stops telling the process's security reports)."""
+        self._remove_sink()
         with self._poll_lock:
             self._close_conn()
             self.state = "disconnected"
@@ -664,6 +680,7 @@ class MavlinkLink:
             _LOG.warning("MAVLink link: autopilot system id changed %d -> %d", self.system_id, src)
         if self.system_id != src:
             self.system_id = src
+            self.security.adopt(f"uav{src}", logging.getLogger("payload.security"))
             if self._conn is not None:
                 self._conn.mav.srcSystem = src
         self.flavour = _FLAVOURS.get(msg.autopilot, "generic")
@@ -900,6 +917,14 @@ class MavlinkLink:
             for s in self._streams
         }
 
+    # --- security -----------------------------------------------------------------------------
+    def _on_signing_refusal(self, kind: str) -> None:
+        self.security.report(f"mavlink_{kind}", "autopilot link", f"{self.config.url}: {kind} frame refused")
+
+    def _on_security_event(self, event: SecurityEvent) -> None:
+        if self.send_statustext(event.text, event.severity):
+            self.counters["security_reports_sent"] += 1
+
     # --- STATUSTEXT ----------------------------------------------------------------------------
     def send_statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> bool:
         """Queue a STATUSTEXT to the autopilot (any thread). Returns False if the queue is full (the
@@ -962,7 +987,8 @@ class MavlinkLink:
         timesync_sent, timesync_refused_<reason>, statustext_queued / _sent / _frames_sent /
         _dropped / _truncated; with signing, signing_refused_bad_signature (another key),
         signing_refused_replayed and signing_refused_unsigned (signing_accepted_* when unsigned
-        frames are allowed); a refused frame is also one of frames_bad."""
+        frames are allowed); a refused frame is also one of frames_bad; security_reports_sent (first
+        refusals told as STATUSTEXT, payload.security_events)."""
         with self._poll_lock, self._text_lock:
             out = dict(self.counters)
         out.update(self.signing_gate.snapshot())

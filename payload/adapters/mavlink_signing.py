@@ -32,6 +32,7 @@ import struct
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -131,7 +132,9 @@ class SigningGate:
     a replay). Refuses (False) unless ``allow_unsigned``; counts ``signing_refused_<kind>`` or
     ``signing_accepted_<kind>``, kind ``replayed``, ``bad_signature`` or ``unsigned`` (a failed
     check is told from an unsigned frame by pymavlink's ``badsig_count`` moving since the previous
-    call; replayed from bad by the check wrapper of :func:`apply_signing`)."""
+    call; replayed from bad by the check wrapper of :func:`apply_signing`). ``on_refusal(kind)``, if
+    set, is called (outside the gate's lock, on the parsing thread) for every refused frame: the
+    link's owner reports it (payload.security_events: told once, counted always)."""
 
     def __init__(self, allow_unsigned: bool = False):
         self.allow_unsigned = bool(allow_unsigned)
@@ -139,6 +142,7 @@ class SigningGate:
         self._lock = threading.Lock()
         self._badsig_seen: dict[int, int] = {}
         self._failed_kind: dict[int, str] = {}  # id(mav) -> why its last signature check failed
+        self.on_refusal: Callable[[str], None] | None = None
 
     def track(self, mav) -> None:
         """Start counting for ``mav`` from its present state (a new parser may reuse an old id())."""
@@ -160,6 +164,8 @@ class SigningGate:
                 kind = "unsigned"
             self._badsig_seen[id(mav)] = bad
             self.counts[f"signing_{'accepted' if self.allow_unsigned else 'refused'}_{kind}"] += 1
+        if not self.allow_unsigned and self.on_refusal is not None:
+            self.on_refusal(kind)
         return self.allow_unsigned
 
     def snapshot(self) -> dict[str, int]:

@@ -33,6 +33,14 @@ Quirks of zenoh-python 1.x this module absorbs (see also the test helper):
   hence the counting Python-side :class:`Receiver`.
 - Liveliness: a token's DELETE reaches watchers when its session closes or its process dies (the
   TCP link closes); ``history=True`` reports tokens already present.
+
+Receive-side identity (issue 7): every data subscription looks, as the loop drains it, at each
+sample's header: a track or detection batch whose body names a UAV other than its key's
+(payload.security_events.identity_mismatch) is reported to the bus's
+:class:`~payload.security_events.SecurityReporter` (the operator hears of it once per kind and key's
+UAV). The sample is still handed on: the process refuses and counts it (``key_mismatch``).
+``subscribe(..., remote_only=True)`` takes only other sessions' samples (a process watching a key it
+publishes on itself, for samples that are not its own).
 """
 
 from __future__ import annotations
@@ -48,6 +56,8 @@ from pathlib import Path
 from typing import Generic, Literal, NamedTuple, TypeVar
 
 import zenoh
+
+from payload.security_events import SecurityReporter, identity_mismatch, process_reporter
 
 Mode = Literal["peer", "client", "router"]
 DropPolicy = Literal["oldest", "newest"]
@@ -281,6 +291,7 @@ class Receiver(Generic[T]):
         self._cond = threading.Condition(threading.Lock())
         self._wakeup = wakeup
         self._undeclare: Callable[[], None] | None = None
+        self.inspect: Callable[[T], None] | None = None  # run on each item taken, on the loop thread
         self.received = 0
         self.dropped = 0
         self.refused = 0  # offered items refused before queueing (oversize payloads, callback errors)
@@ -308,7 +319,10 @@ class Receiver(Generic[T]):
     def poll(self) -> T | None:
         """The oldest queued item, or None at once when empty."""
         with self._cond:
-            return self._items.popleft() if self._items else None
+            item = self._items.popleft() if self._items else None
+        if item is not None and self.inspect is not None:
+            self.inspect(item)
+        return item
 
     def drain(self, max_items: int | None = None) -> list[T]:
         """Every queued item (at most ``max_items``), oldest first; never blocks."""
@@ -318,6 +332,9 @@ class Receiver(Generic[T]):
                 self._items.clear()
             else:
                 out = [self._items.popleft() for _ in range(max_items)]
+        if self.inspect is not None:
+            for item in out:
+                self.inspect(item)
         return out
 
     def wait(self, timeout_s: float) -> bool:
@@ -362,8 +379,15 @@ class Bus:
     it). :meth:`close` (or leaving the ``with`` block) undeclares everything and closes the session.
     """
 
-    def __init__(self, settings: ZenohSettings, *, max_payload_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES):
+    def __init__(
+        self,
+        settings: ZenohSettings,
+        *,
+        max_payload_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES,
+        security: SecurityReporter | None = None,
+    ):
         self.settings = settings
+        self.security = security if security is not None else process_reporter()
         self._config = build_config(settings)
         self.max_payload_bytes = max_payload_bytes
         self._session: zenoh.Session | None = None
@@ -476,14 +500,28 @@ class Bus:
 
     # -- subscribing
     def subscribe(
-        self, key_expr: str, *, capacity: int = DEFAULT_CAPACITY, drop: DropPolicy = "oldest"
+        self,
+        key_expr: str,
+        *,
+        capacity: int = DEFAULT_CAPACITY,
+        drop: DropPolicy = "oldest",
+        remote_only: bool = False,
     ) -> Receiver[Received]:
         """A :class:`Receiver` of :class:`Received` samples on ``key_expr`` (wildcards allowed).
 
         Payloads larger than ``max_payload_bytes`` are refused in the callback (``refused``
-        counter) before being copied; DELETE samples are ignored.
+        counter) before being copied; DELETE samples are ignored. ``remote_only``: samples of other
+        sessions only. Samples are inspected for identity as they are taken (module doc).
         """
         rx: Receiver[Received] = Receiver(capacity, drop, self.wakeup)
+        security = self.security
+
+        def inspect(item: Received) -> None:
+            bad = identity_mismatch(item.key, item.payload)
+            if bad is not None:
+                security.report(*bad)
+
+        rx.inspect = inspect
         limit = self.max_payload_bytes
         put_kind = zenoh.SampleKind.PUT
 
@@ -500,7 +538,8 @@ class Bus:
                 rx.refuse()
 
         try:
-            sub = self.session.declare_subscriber(key_expr, on_sample)
+            origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
+            sub = self.session.declare_subscriber(key_expr, on_sample, allowed_origin=origin)
         except zenoh.ZError as exc:
             raise BusError(f"declare_subscriber({key_expr!r}): {exc}") from None
         return self._register(rx, sub)
