@@ -9,7 +9,9 @@ What it does with what it hears (:class:`ConsoleState`, filled by :class:`Mavlin
 - STATUSTEXT is reassembled per (system, component, id) with a 1 s time-out, as QGroundControl does
   (groundlink.alerts.StatusTextAssembler); a text that parses as a ground-link alert
   (groundlink.alerts.parse_alert_text) becomes an alert row: receipt time, severity, level, track,
-  behaviour, position, sender. Other STATUSTEXT (autopilots' own) is kept as a message row.
+  behaviour, position, sender. A security report (``GW SECURITY ...``, payload.security_events: a
+  process refused forged, replayed or impersonating traffic, told once per kind and source) is a
+  security row. Other STATUSTEXT (autopilots' own) is kept as a message row.
 - HEARTBEATs make the table of systems heard, each with its role (UAV autopilot: an autopilot
   other than MAV_AUTOPILOT_INVALID; ground link: ``--groundlink-sysid``, 250; payload: another
   MAV_TYPE_ONBOARD_CONTROLLER; GCS) and the age of its last heartbeat.
@@ -24,6 +26,7 @@ Front ends:
       2025-06-07T10:31:02.513Z CRITICAL level=worrying track=2.1.42 behaviour=weaving \
           pos=51.35012,-1.99871 from=250/191          (one line; wrapped here)
 
+  and one ``level=security text="GW SECURITY ..."`` line per security report
   (``--all-statustext`` adds one ``level=- text="..."`` line per other STATUSTEXT); systems first heard
   go to stderr. ``--exit-after N`` stops after N alert lines.
 - otherwise a textual TUI: the alerts table (severity coloured: CRITICAL and worse red, WARNING orange),
@@ -49,6 +52,7 @@ from groundlink._mavlink2 import mavlink
 from groundlink.adapters.mavlink_links import Endpoint
 from groundlink.alerts import AssembledText, StatusTextAssembler, parse_alert_text, severity_name
 from payload.adapters.mavlink_signing import SigningSettings
+from payload.security_events import TEXT_PREFIX as SECURITY_PREFIX
 
 __all__ = ["ConsoleAlert", "ConsoleState", "HeardRow", "MavlinkListener", "format_plain", "main", "role_of"]
 
@@ -80,6 +84,11 @@ class ConsoleAlert:
     @property
     def is_alert(self) -> bool:
         return self.level is not None
+
+    @property
+    def is_security(self) -> bool:
+        """A security report (module doc)."""
+        return self.level is None and self.text.startswith(SECURITY_PREFIX)
 
 
 @dataclass(frozen=True)
@@ -254,7 +263,8 @@ def format_plain(row: ConsoleAlert) -> str:
         return (f"{head} level={row.level} track={row.track} behaviour={row.behaviour} "
                 f"pos={row.lat_deg:.5f},{row.lon_deg:.5f} {src}")
     text = row.text.replace("\\", "\\\\").replace('"', '\\"')
-    return f'{head} level=- text="{text}" {src}' + ("" if row.complete else " incomplete")
+    level = "security" if row.is_security else "-"
+    return f'{head} level={level} text="{text}" {src}' + ("" if row.complete else " incomplete")
 
 
 def run_plain(listener: MavlinkListener, all_statustext: bool, exit_after: int | None, out=sys.stdout) -> int:
@@ -269,7 +279,7 @@ def run_plain(listener: MavlinkListener, all_statustext: bool, exit_after: int |
             rows = listener.state.wait_rows(seen, 0.2)
             seen += len(rows)
             for row in rows:
-                if row.is_alert or all_statustext:
+                if row.is_alert or row.is_security or all_statustext:
                     out.write(format_plain(row) + "\n")
                     out.flush()
                     printed += row.is_alert

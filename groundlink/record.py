@@ -34,6 +34,14 @@ integer with the same bits; times ``t_s`` are the message clock, ``*_wall_s`` Un
     alerts(seq INTEGER PRIMARY KEY, run_id, behaviour_id -> behaviours.id, track_id, t_s, behaviour,
            level, severity, lat_deg, lon_deg, x_m, y_m, text, written_wall_s,
            sent 0|1, sent_wall_s, delivered JSON [link...], failed JSON [[link, reason]...])
+    security_events(run_id, kind, source, first_wall_s, text, detail, severity, count, updated_wall_s)
+                                                       PRIMARY KEY (run_id, kind, source)
+
+``security_events`` (payload.security_events, issue 7): one row per (kind, source) a run refused
+(forged, replayed or impersonating traffic), written when it is first told to the operator, its
+``count`` of refusals brought up to date by :meth:`Record.write_security`. The table came after
+version 1 and is made by ``CREATE TABLE IF NOT EXISTS`` on open: older records gain it, older
+ground links ignore it.
 
 **Decimation.** Track positions are kept at most one per ``decimate_s`` of message time per track
 (default 1 s; the fused tracks come at 2 Hz); modes are kept when they change, and otherwise at most
@@ -49,13 +57,14 @@ import math
 import os
 import sqlite3
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from groundlink.alerts import RaisedBehaviour, make_alert, severity_of
+from payload.security_events import SecurityEvent
 from payload.wire.alert import Alert
 
 __all__ = [
@@ -97,6 +106,10 @@ CREATE TABLE IF NOT EXISTS alerts (
     text TEXT NOT NULL, written_wall_s REAL NOT NULL, sent INTEGER NOT NULL DEFAULT 0,
     sent_wall_s REAL, delivered TEXT, failed TEXT);
 CREATE INDEX IF NOT EXISTS alerts_track ON alerts (track_id, t_s);
+CREATE TABLE IF NOT EXISTS security_events (
+    run_id INTEGER NOT NULL, kind TEXT NOT NULL, source TEXT NOT NULL, first_wall_s REAL NOT NULL,
+    text TEXT NOT NULL, detail TEXT NOT NULL, severity INTEGER NOT NULL, count INTEGER NOT NULL,
+    updated_wall_s REAL NOT NULL, PRIMARY KEY (run_id, kind, source));
 """
 
 
@@ -582,6 +595,33 @@ class Record:
     def alerted_track_ids(self) -> list[int]:
         cur = self._db.execute("SELECT track_id FROM alerts GROUP BY track_id ORDER BY MIN(seq)")
         return [_uid(r[0]) for r in cur]
+
+    def write_security(self, events: Sequence[SecurityEvent], counts: Mapping[tuple[str, str], int]) -> int:
+        """Bring this run's ``security_events`` rows up to date: one per event (a
+        payload.security_events.SecurityReporter's ``events()``), with its count from ``counts``
+        (``counts()``; at least 1). Call it from the record's own thread (the process loop), e.g. at
+        each status line. Returns the rows written or changed."""
+        now = time.time()
+        n = 0
+        with self._transaction(durable=True) as db:
+            for e in events:
+                count = max(1, int(counts.get((e.kind, e.source), 1)))
+                cur = db.execute(
+                    "INSERT INTO security_events (run_id, kind, source, first_wall_s, text, detail, "
+                    "severity, count, updated_wall_s) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) "
+                    "ON CONFLICT (run_id, kind, source) DO UPDATE SET count = excluded.count, "
+                    "updated_wall_s = excluded.updated_wall_s WHERE count != excluded.count",
+                    (self.run_id, e.kind, e.source, e.wall_s, e.text, e.detail, e.severity, count, now),
+                )
+                n += cur.rowcount
+        return n
+
+    def security_events(self) -> list[dict[str, object]]:
+        """Every run's security rows, oldest first: run_id, kind, source, first_wall_s, text, detail,
+        severity, count."""
+        cols = ("run_id", "kind", "source", "first_wall_s", "text", "detail", "severity", "count")
+        cur = self._db.execute(f"SELECT {', '.join(cols)} FROM security_events ORDER BY first_wall_s, rowid")
+        return [dict(zip(cols, r, strict=True)) for r in cur]
 
     def last_alerts(self) -> list[tuple[int, str, str, float]]:
         """(track_id, behaviour, level, t_s) of the latest alert of each (track, behaviour), for
