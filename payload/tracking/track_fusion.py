@@ -21,32 +21,39 @@ latest batch of each UAV (its own included) and gets one fused track per vehicle
    step 2, vectorised over clusters; ``"optimal"`` weights all members at once with
    :func:`payload.maths.fusion.covariance_intersection` instead).
 4. **Global ids.** The fused id of a cluster is a local track id of the swarm, chosen by a rule that
-   depends only on the clusters and on what each member track was labelled before:
+   depends only on the clusters, on what each member track was labelled before and on the batch times:
 
-   - every member track remembers the global id (its *label*) of the cluster it was last in;
-   - a label whose originator (the member track whose own id it is) is in no current cluster is
-     *inherited*: a cluster carrying inherited labels takes the smallest one no other cluster took
-     (clusters taken in the order of their smallest member key ``(uav_id, local_id)``);
-   - any other cluster is named after its smallest *naming* member, a member that carries its own id
-     as label or is new to this fusion (if none, its smallest member).
+   - every member track remembers the global id (its *label*) of the cluster it was last in, and
+     every global id in use remembers since when it names a cluster (its *tenure*), stamped with
+     the batch time of its originator (the member track whose own id it is) when it began, so that
+     UAVs that hear each other a message late stamp it alike;
+   - a cluster's candidates are the labels its members carry that are *inherited* (the originator is
+     in no current cluster) or *owned* (the originator is in this cluster), and the own ids of its
+     *naming* members (a member that carries its own id or is new to this fusion; a never-used id's
+     tenure starts at its batch time);
+   - clusters, in the order of their smallest member key ``(uav_id, local_id)``, take the candidate
+     not taken with the longest tenure (ties: the smallest id); one with none left is named after its
+     smallest member.
 
-   So a new cluster is named after its smallest member; a global id stays with the cluster as long
-   as any member that carried it remains (a peer going silent leaves its partner holding the id; a
-   restarted peer's new tracks join and take the id); ids are unique at every step. Labels of members
-   not seen for ``forget_after_s`` are forgotten.
+   So a new cluster is named after its smallest member; a track joining a cluster does not rename it;
+   after a split the part with the originator keeps the id and a merge keeps the id carried longest
+   (not the smallest originator's: that gave lasting renamings after one-scan splits); a global id
+   stays with the cluster as long as any member that carried it remains (a peer going silent leaves
+   its partner holding the id; a restarted peer's new tracks join and take the id); ids are unique at
+   every step (an owned id is a candidate only where its originator is). Labels of members not seen
+   for ``forget_after_s`` are forgotten, and a global id unused for ``LABEL_GAP_S`` loses its tenure.
 
 **Agreement between UAVs.** Everything above is a deterministic function of the inputs and of the
 label memory, in which the order the batches are handed in plays no part: two UAVs that fused the
 same sequence of batch sets compute identical clusters, estimates and ids. UAVs see each other's
-tracks a message late, so their memories differ; the rule converges anyway: a UAV names a vehicle
-after its own track until the peer's track of it arrives, then both use the smaller of the two ids
-(so a fused id may change once, in a vehicle's first scans; tests measure > 97 % agreement with
-one-scan-old peer batches). Failure modes: (a) a UAV that starts late has no memory: a cluster
-whose id is inherited (its originator gone before the UAV started) is named after its smallest
-member there, and the UAVs disagree on it while it lasts; (b) a pair of tracks near the edge of the
-gate can be associated on one UAV and not on the other for a while; (c) local ids must be unique
-across the swarm (payload.tracking.ids prefixes them with the UAV), a duplicate is refused; (d) when
-a local tracker swaps two vehicles' tracks, the fused ids follow the local tracks.
+tracks a message late, so their memories differ; the tenures are stamped with batch times, which
+are the same on every UAV, so the UAVs converge on the id that began first (tests measure > 97 %
+agreement with one-scan-old peer batches). Failure modes: (a) a UAV that starts late has no memory: a
+cluster whose id is inherited (its originator gone before the UAV started) is named after its
+smallest member there, and the UAVs disagree on it while it lasts; (b) a pair of tracks near the edge
+of the gate can be associated on one UAV and not on the other for a while; (c) local ids must be
+unique across the swarm (payload.tracking.ids prefixes them with the UAV), a duplicate is refused;
+(d) when a local tracker swaps two vehicles' tracks, the fused ids follow the local tracks.
 
 Pure: no I/O, no clock; ``t_s`` and the batch times come from the messages.
 """
@@ -70,6 +77,7 @@ __all__ = ["FusedTracks", "FusionConfig", "TrackFusion", "TrackSource"]
 
 MIN_UAV_ID, MAX_UAV_ID = 1, 64  # the contributor mask has one bit per UAV (payload.keys)
 _POS = [0, 3]
+LABEL_GAP_S = 2.0  # a global id unused for longer than this starts afresh when used again (s)
 
 
 class TrackSource(Protocol):
@@ -171,6 +179,7 @@ class TrackFusion:
         self._gate = gate_threshold(self.config.gate_probability)
         self._fq_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._labels: dict[tuple[int, int], tuple[int, float]] = {}  # (uav, local id) -> (label, last seen)
+        self._label_since: dict[int, tuple[float, float]] = {}  # global id -> (naming since, last used)
         self.t_s: float | None = None
 
     @property
@@ -261,7 +270,7 @@ class TrackFusion:
             cx, cP = self._optimal(cx, cP, mc, mu, mi, preds)
 
         # 4. global ids
-        labels = self._assign_labels(n_clusters, mc, mu, mi, t_s)
+        labels = self._assign_labels(n_clusters, mc, mu, mi, t_s, {u: batches[u][0] for u in active})
         rank = np.argsort(labels, kind="stable")
         inv = np.empty(n_clusters, np.int64)
         inv[rank] = np.arange(n_clusters)
@@ -371,37 +380,43 @@ class TrackFusion:
         return cx, cP
 
     def _assign_labels(
-        self, n: int, mc: np.ndarray, mu: np.ndarray, mi: np.ndarray, t_s: float
+        self, n: int, mc: np.ndarray, mu: np.ndarray, mi: np.ndarray, t_s: float, t_batch: Mapping[int, float]
     ) -> np.ndarray:
         """The global id of each of the n clusters (module doc, step 4); updates the label memory."""
-        mem = self._labels
+        mem, since = self._labels, self._label_since
         members: list[list[tuple[int, int]]] = [[] for _ in range(n)]
         for cl, u, i in zip(mc.tolist(), mu.tolist(), mi.tolist(), strict=True):
             members[cl].append((u, i))  # sorted by uav within a cluster (mc, mu order)
-        present = {i for ms in members for _, i in ms}
+        where = {i: cl for cl, ms in enumerate(members) for _, i in ms}  # local id -> its cluster
+        born = {i: float(t_batch[u]) for ms in members for u, i in ms}  # its batch time, alike on all UAVs
         label: list[int | None] = [None] * n
-        inherited: list[list[int]] = []
-        for ms in members:
-            carried = {mem[k][0] for k in ms if k in mem}
-            inherited.append(sorted(lab for lab in carried if lab not in present))
-        # inherited ids first (they outlived their originator), by smallest member key
         taken: set[int] = set()
-        for cl in sorted((cl for cl in range(n) if inherited[cl]), key=lambda cl: min(members[cl])):
-            for lab in inherited[cl]:
-                if lab not in taken:
-                    label[cl] = lab
-                    taken.add(lab)
-                    break
-        # then the smallest naming member: one that carries its own id or is new to this fusion
-        for cl, ms in enumerate(members):
-            if label[cl] is None:
-                naming = [k for k in ms if k not in mem or mem[k][0] == k[1]]
-                label[cl] = min(naming or ms)[1]
+        # clusters in the order of their smallest member key; each takes its longest-carried candidate
+        # not taken: a label its members carry that is inherited (originator in no cluster) or owned
+        # (originator here), or the own id of a naming member (new, or carrying its own id)
+        for cl in sorted(range(n), key=lambda c: members[c][0]):
+            cands: set[int] = set()
+            for k in members[cl]:
+                got = mem.get(k)
+                if got is None or got[0] == k[1]:
+                    cands.add(k[1])
+                elif where.get(got[0], cl) == cl:
+                    cands.add(got[0])
+            cands -= taken
+            if cands:
+                label[cl] = min(cands, key=lambda lab: (since[lab][0] if lab in since else born[lab], lab))
+            else:  # every label it carries went to a cluster that carried it longer: its smallest member
+                label[cl] = members[cl][0][1]
+            taken.add(label[cl])
         # remember, forget
         for cl, ms in enumerate(members):
             for k in ms:
                 mem[k] = (label[cl], t_s)
+            got = since.get(label[cl])
+            since[label[cl]] = (got[0] if got is not None else born.get(label[cl], t_s), t_s)
         horizon = t_s - self.config.forget_after_s
         for k in [k for k, (_, seen) in mem.items() if seen < horizon]:
             del mem[k]
+        for lab in [lab for lab, (_, used) in since.items() if used < t_s - LABEL_GAP_S]:
+            del since[lab]
         return np.array(label, dtype=np.uint64)

@@ -115,6 +115,44 @@ def test_merge_of_two_fused_tracks_takes_the_smallest_originator_id():
     assert f.track_id.tolist() == [A1] and f.n_members.tolist() == [2]
 
 
+def test_a_merged_cluster_keeps_the_label_it_carried_longest():
+    # UAV 2 names the vehicle (B1) first; UAV 1's track A1 joins later: the old rule renamed the cluster
+    # to the smaller originator A1, now it keeps B1, the label it has carried longest
+    fus = TrackFusion()
+    for t in (0.0, 0.5, 1.0):
+        f = fus.step(t, {2: _batch(t, [B1], [(1, 0)])})
+        assert f.track_id.tolist() == [B1]
+    for t in (1.5, 2.0):
+        f = fus.step(t, {1: _batch(t, [A1], [(0, 0)]), 2: _batch(t, [B1], [(1, 0)])})
+        assert f.track_id.tolist() == [B1] and f.n_members.tolist() == [2], t
+    # a one-scan split: the originator B1 keeps its id, A1 falls back to its own ...
+    f = fus.step(2.5, {1: _batch(2.5, [A1], [(0, 0)]), 2: _batch(2.5, [B1], [(60, 0)])})
+    assert _ids_by_member(f) == {A1: A1, B1: B1}
+    # ... and the merge takes B1 (carried since 0 s) over A1 (since 2.5 s), not the smaller id
+    for t in (3.0, 3.5, 4.0):
+        f = fus.step(t, {1: _batch(t, [A1], [(0, 0)]), 2: _batch(t, [B1], [(1, 0)])})
+        assert f.track_id.tolist() == [B1], t
+
+
+def test_label_tenure_is_taken_from_batch_times_so_late_peers_agree():
+    # UAV 1 hears UAV 2's batches one scan late; both must still name the vehicle alike: B1's label
+    # starts at its batch time (0.0) on both, A1's at 0.5 on both
+    f1, f2 = TrackFusion(), TrackFusion()
+    out1 = [f1.step(0.5, {2: _batch(0.0, [B1], [(1, 0)])}),
+            f1.step(1.0, {1: _batch(1.0, [A1], [(0, 0)]), 2: _batch(0.5, [B1], [(1, 0)])})]
+    out2 = [f2.step(0.0, {2: _batch(0.0, [B1], [(1, 0)])}),
+            f2.step(0.5, {2: _batch(0.5, [B1], [(1, 0)])}),
+            f2.step(1.5, {1: _batch(1.0, [A1], [(0, 0)]), 2: _batch(1.5, [B1], [(1, 0)])})]
+    assert out1[-1].track_id.tolist() == out2[-1].track_id.tolist() == [B1]
+
+
+def test_equal_tenures_take_the_smallest_label():
+    fus = TrackFusion()
+    fus.step(0.0, {1: _batch(0.0, [A2], [(0, 0)]), 2: _batch(0.0, [B1], [(60, 0)])})
+    f = fus.step(0.5, {1: _batch(0.5, [A2], [(0, 0)]), 2: _batch(0.5, [B1], [(1, 0)])})
+    assert f.track_id.tolist() == [min(A2, B1)] == [A2]
+
+
 def test_ids_are_unique_even_when_labels_conflict():
     fus = TrackFusion()
     fus.step(0.0, {1: _batch(0.0, [A1, A2], [(0, 0), (500, 0)]),
