@@ -1,11 +1,14 @@
 """Lane-change and weaving detection of the ``default`` profile through the real estimation chain.
 
     python -m bench.lane_changes [--seeds 40] [--normal 40] [--noise-scale 1.0] [--profile default]
-                                 [--behaviours default]
-    python -m bench.lane_changes --limit [--seeds 200]
+                                 [--behaviours default] [--conversion paper|ground]
+    python -m bench.lane_changes --limit [--seeds 200] [--conversion paper|ground]
 
 Chain per run (the paper's, Sections 2-3; as bench.table1): two UAVs on the orbits of ERRATA point 12
-measure the vehicle at 2 Hz with the paper's noise, each UAV's ground-plane measurements feed a Singer
+measure the vehicle at 2 Hz with the paper's noise, each UAV's detections are converted to the ground plane
+(``--conversion``: ``paper``, eq. 5, for the ``paper`` profile; ``ground``, the ground constraint of the
+project's chain, payload.maths.ground_constraint, otherwise and for ``--limit``; printed and in the JSON)
+and its ground-plane measurements feed a Singer
 Kalman filter, the two tracks are fused by Covariance Intersection and the fused track is RTS-smoothed;
 the smoothed states and covariances go to groundlink.recognition.recognise.
 
@@ -33,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.table1 import FIRST_STEP, fuse, ground_measurements, kalman_track, smooth
+from bench.table1 import CONVERSIONS, FIRST_STEP, fuse, ground_measurements, kalman_track, smooth
 from groundlink.recognition import recognise
 from payload.maths.singer import singer_process_noise, singer_transition
 from sitl.paper_series import measure
@@ -56,9 +59,10 @@ class Estimated:
 
 
 def estimate(truths: list[Trajectory], noise_seeds: list[int], n_uavs: int = 2,
-             noise_scale: float = 1.0) -> Estimated:
+             noise_scale: float = 1.0, conversion: str = "ground") -> Estimated:
     """Two-UAV measurement, Kalman per UAV, CI fusion, RTS smoothing of each truth (all of one length);
-    ``noise_scale`` multiplies the paper's sensor standard deviations (1: the paper's noise)."""
+    ``noise_scale`` multiplies the paper's sensor standard deviations (1: the paper's noise);
+    ``conversion`` that of bench.table1.ground_measurements ("ground": the project's chain)."""
     F, Q = singer_transition(), singer_process_noise()
     specs = [dataclasses.replace(u, noise=dataclasses.replace(
         u.noise, sigma_range_m=u.noise.sigma_range_m * noise_scale,
@@ -69,7 +73,7 @@ def estimate(truths: list[Trajectory], noise_seeds: list[int], n_uavs: int = 2,
                for k, spec in enumerate(specs)]
     tracks = []
     for series in per_uav:
-        z, R = ground_measurements(series)
+        z, R = ground_measurements(series, conversion)
         tracks.append(kalman_track(z, R, F, Q, 0.5))
     fused = tracks[0]
     for other in tracks[1:]:
@@ -79,17 +83,25 @@ def estimate(truths: list[Trajectory], noise_seeds: list[int], n_uavs: int = 2,
 
 
 def weaving_runs(n: int, speed_mps: float, first_seed: int = 0, noise_scale: float = 1.0,
-                 **weaving_options) -> tuple[list[Trajectory], Estimated]:
+                 conversion: str = "ground", **weaving_options) -> tuple[list[Trajectory], Estimated]:
     """``n`` seeded weaving scenarios (sitl.traffic.scenarios.weaving) through the chain."""
     truths = [weaving(first_seed + i, speed_mps=speed_mps, **weaving_options) for i in range(n)]
-    return truths, estimate(truths, [first_seed + i for i in range(n)], noise_scale=noise_scale)
+    return truths, estimate(truths, [first_seed + i for i in range(n)], noise_scale=noise_scale,
+                            conversion=conversion)
 
 
 def normal_runs(n: int, first_seed: int = 0, duration_s: float = 300.0,
-                noise_scale: float = 1.0) -> tuple[list[Trajectory], Estimated]:
+                noise_scale: float = 1.0, conversion: str = "ground") -> tuple[list[Trajectory], Estimated]:
     """``n`` seeded normal drives (sitl.traffic.scenarios.normal_drive) through the chain."""
     truths = [normal_drive(first_seed + i, duration_s=duration_s) for i in range(n)]
-    return truths, estimate(truths, [10_000 + first_seed + i for i in range(n)], noise_scale=noise_scale)
+    return truths, estimate(truths, [10_000 + first_seed + i for i in range(n)], noise_scale=noise_scale,
+                            conversion=conversion)
+
+
+def default_conversion(profile: str) -> str:
+    """The conversion a setting uses: the paper's (eq. 5) for the ``paper`` profile, the ground constraint
+    (the project's chain) for any other."""
+    return "paper" if profile == "paper" else "ground"
 
 
 def events(modes: np.ndarray, symbol: int) -> int:
@@ -104,8 +116,9 @@ def worrying_times(rec, t_s: np.ndarray) -> np.ndarray:
 
 
 def measure_weaving(n: int, speed_mps: float, profile="default", behaviours="default",
-                    start_s: float = 31.5, within_s: float = 15.0, noise_scale: float = 1.0) -> dict:
-    _, est = weaving_runs(n, speed_mps, noise_scale=noise_scale)
+                    start_s: float = 31.5, within_s: float = 15.0, noise_scale: float = 1.0,
+                    conversion: str = "ground") -> dict:
+    _, est = weaving_runs(n, speed_mps, noise_scale=noise_scale, conversion=conversion)
     hits, lat = 0, []
     for i in range(n):
         rec = recognise(est.t_s, est.xy[i], profile, behaviours, est.states[i], est.covs[i])
@@ -119,8 +132,8 @@ def measure_weaving(n: int, speed_mps: float, profile="default", behaviours="def
 
 
 def measure_normal(n: int, profile="default", behaviours="default", duration_s: float = 300.0,
-                   noise_scale: float = 1.0) -> dict:
-    truths, est = normal_runs(n, duration_s=duration_s, noise_scale=noise_scale)
+                   noise_scale: float = 1.0, conversion: str = "ground") -> dict:
+    truths, est = normal_runs(n, duration_s=duration_s, noise_scale=noise_scale, conversion=conversion)
     alarms = lcs = true_lcs = 0
     for i in range(n):
         rec = recognise(est.t_s, est.xy[i], profile, behaviours, est.states[i], est.covs[i])
@@ -135,10 +148,10 @@ def measure_normal(n: int, profile="default", behaviours="default", duration_s: 
             "lane_change_events_per_hour": lcs / hours, "true_lane_changes_per_hour": true_lcs / hours}
 
 
-def information_limit(n: int = 200, heading_rad: float = 0.3) -> dict:
+def information_limit(n: int = 200, heading_rad: float = 0.3, conversion: str = "ground") -> dict:
     """SNR of the ideal linear weave detector on the smoothed track (module docstring, ``--limit``)."""
     tr = weaving(0, abrupt_at_s=None, heading_rad=heading_rad)
-    est = estimate([tr] * n, list(range(n)))
+    est = estimate([tr] * n, list(range(n)), conversion=conversion)
     nv = np.array([-np.sin(heading_rad), np.cos(heading_rad)])
     lat = (est.xy - tr.pos[FIRST_STEP]) @ nv
     vl = est.states[..., [1, 4]] @ nv
@@ -169,11 +182,12 @@ def information_limit(n: int = 200, heading_rad: float = 0.3) -> dict:
     truth_lat = (tr.pos - tr.pos[FIRST_STEP]) @ nv
     info = 0.0
     for spec in uavs(2):
-        z, R = ground_measurements([measure(tr, spec, None)])
+        z, R = ground_measurements([measure(tr, spec, None)], conversion)
         info = info + np.einsum("i,kij,j->k", nv, np.linalg.inv(R[0]), nv)
     sl = slice(idx(26.0) + FIRST_STEP, idx(50.0) + FIRST_STEP)
     return {
         "runs": n,
+        "conversion": conversion,
         "truth_peaks_m": [3.5, -3.5],
         "smoothed_mean_peaks_m": [round(float(lat.mean(0)[idx(30):idx(38)].max()), 2),
                                   round(float(lat.mean(0)[idx(38):idx(46)].min()), 2)],
@@ -195,16 +209,21 @@ def main(argv=None) -> int:
     ap.add_argument("--behaviours", default="default")
     ap.add_argument("--noise-scale", type=float, default=1.0,
                     help="multiplies the paper's sensor standard deviations (1: the paper's noise)")
+    ap.add_argument("--conversion", choices=CONVERSIONS, default=None,
+                    help="detection to ground plane (bench.table1.ground_measurements); default: paper for "
+                         "--profile paper, ground (the project's chain) otherwise")
     ap.add_argument("--limit", action="store_true", help="measure the information limit instead")
     a = ap.parse_args(argv)
+    conv = a.conversion or default_conversion(a.profile)
     if a.limit:
-        print(json.dumps(information_limit(a.seeds)))
+        print(json.dumps(information_limit(a.seeds, conversion=conv)))
         return 0
     ns = a.noise_scale
-    out = {"noise_scale": ns,
-           "weaving": [measure_weaving(a.seeds, v, a.profile, a.behaviours, noise_scale=ns)
+    out = {"noise_scale": ns, "conversion": conv,
+           "weaving": [measure_weaving(a.seeds, v, a.profile, a.behaviours, noise_scale=ns, conversion=conv)
                        for v in (12.0, 18.0)],
-           "normal": measure_normal(a.normal, a.profile, a.behaviours, noise_scale=ns)}
+           "normal": measure_normal(a.normal, a.profile, a.behaviours, noise_scale=ns, conversion=conv)}
+    print(f"conversion: {conv}")
     for row in out["weaving"]:
         print(f"weaving at {row['speed_mps']:4.1f} m/s: flagged worrying within 15 s in "
               f"{row['detection_rate']:.0%} of {row['runs']} runs, median latency {row['latency_s']} s")

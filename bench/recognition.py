@@ -7,8 +7,11 @@ Every run goes through the full chain at the paper's noise (ERRATA point 12): th
 (sitl.paper_series.measure), per-UAV Singer Kalman filters and Covariance Intersection at every step
 (bench.table1: kalman_track, fuse; eq. 1-13), then groundlink.chain: RTS smoothing of the fused track
 (path b), recognise() (window fit or significance classifier, modes 0-8, mode strings, exact and
-approximate matching, behaviour rules) and alert extraction. Two settings: ``paper`` (profile paper +
-behaviours paper: the paper's thresholds and rules) and ``default`` (the project's profile and library).
+approximate matching, behaviour rules) and alert extraction. Two settings: ``paper`` (the paper's eq. 5
+conversion of each detection to the ground plane, profile paper + behaviours paper: the paper's thresholds
+and rules) and ``default`` (the project's chain: the detection conditioned on the target's known height
+below the UAV, payload.maths.ground_constraint, with the project's profile and library); the same
+measurements feed both. ``conversion`` in the JSON names each setting's.
 
 Runs:
 - weaving (Section 6.3: left lane change at 31.5 s and back 4 s later, right at 39 s and back, an abrupt
@@ -28,7 +31,7 @@ Figures:
 
 Last line: one JSON object ``{"paper": {...}, "default": {...}}``, each with detection_rate,
 false_alarms_per_hour, worrying_per_hour, latency_s, latency_median_s, decision_lag_s, runs (weaving runs),
-hours (normal vehicle-hours).
+hours (normal vehicle-hours), conversion.
 """
 
 from __future__ import annotations
@@ -60,6 +63,10 @@ from sitl.paper_series import measure
 from sitl.traffic.scenarios import GridNetwork, normal_drive, uavs, weaving
 
 SETTINGS = ("paper", "default")
+CONVERSION = {"paper": "paper", "default": "ground"}
+"""Each setting's detection-to-ground conversion (bench.table1.ground_measurements): the paper's eq. 5 for
+``paper``, the ground constraint (payload.maths.ground_constraint, the project's chain) for ``default``."""
+CONVERSION_NAMES = tuple(dict.fromkeys(CONVERSION.values()))
 MANOEUVRE_START_S = 31.5
 DETECTION_WINDOW_S = 15.0
 SPEEDS = {"town": 12.0, "arterial": 18.0}
@@ -101,20 +108,25 @@ def _context() -> dict:
     return _CTX
 
 
-def fused_tracks(truths, seeds) -> tuple[np.ndarray, np.ndarray]:
-    """Two UAVs' measurements of each truth (equal lengths), per-UAV Kalman filters, CI (bench.table1).
+def fused_tracks(truths, seeds, conversions=CONVERSION_NAMES) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Two UAVs' measurements of each truth (equal lengths), per-UAV Kalman filters, CI (bench.table1),
+    once per detection-to-ground conversion of ``conversions`` (the same measurements for each).
 
-    Returns fused x (n, K, 6), P (n, K, 6, 6); the first FIRST_STEP steps are NaN (eq. 7 start).
+    Returns {conversion: (fused x (n, K, 6), P (n, K, 6, 6))}; the first FIRST_STEP steps are NaN (eq. 7).
     """
     ctx = _context()
-    per_uav = []
-    for k, spec in enumerate(ctx["uavs"]):
-        series = [measure(tr, spec, np.random.default_rng([int(s), 7919, k])) for tr, s in zip(truths, seeds,
-                                                                                               strict=True)]
-        z, R = ground_measurements(series)
-        per_uav.append(kalman_track(z, R, ctx["F"], ctx["Q"], DEFAULT_T_S))
-    ci = fuse(*per_uav)
-    return ci.x, ci.P
+    series = [[measure(tr, spec, np.random.default_rng([int(s), 7919, k])) for tr, s in zip(truths, seeds,
+                                                                                            strict=True)]
+              for k, spec in enumerate(ctx["uavs"])]
+    out = {}
+    for conv in conversions:
+        per_uav = []
+        for per in series:
+            z, R = ground_measurements(per, conv)
+            per_uav.append(kalman_track(z, R, ctx["F"], ctx["Q"], DEFAULT_T_S))
+        ci = fuse(*per_uav)
+        out[conv] = (ci.x, ci.P)
+    return out
 
 
 def run_job(job: Job) -> list[RunResult]:
@@ -128,13 +140,14 @@ def run_job(job: Job) -> list[RunResult]:
             vmax = float(np.random.default_rng([s, 1]).uniform(10.0, 20.0))
             truths.append(normal_drive(s, duration_s=job.param, max_speed_mps=vmax, network=ctx["net"],
                                        fine_dt_s=0.1, ds_m=2.0))
-    x, P = fused_tracks(truths, job.seeds)
+    fused = fused_tracks(truths, job.seeds)
     out = []
     for i, (tr, seed) in enumerate(zip(truths, job.seeds, strict=True)):
         t = tr.t_s[FIRST_STEP:]
-        sm = smooth_estimates(t, x[i, FIRST_STEP:], P[i, FIRST_STEP:])
         alerts = {}
         for name, (prof, lib) in ctx["settings"].items():
+            x, P = fused[CONVERSION[name]]
+            sm = smooth_estimates(t, x[i, FIRST_STEP:], P[i, FIRST_STEP:])
             rec = recognise_track(sm, prof, lib)
             al, _ = extract_alerts(f"{job.kind}{seed}", sm.t_s, sm.xy, rec.raised)
             alerts[name] = [(a.behaviour, a.level, a.t_s) for a in al]
@@ -185,6 +198,7 @@ def figures(results: list[RunResult], within_s: float = DETECTION_WINDOW_S) -> d
             "latency_s": round(float(np.mean(lat)), 2) if lat else None,
             "latency_median_s": round(float(np.median(lat)), 2) if lat else None,
             "decision_lag_s": decision_lag_samples(prof) * DEFAULT_T_S,
+            "conversion": CONVERSION[name],
             "detected_at_all_rate": round(len(late) / len(weave), 4) if weave else None,
             "latency_at_all_median_s": round(float(np.median(late)), 2) if late else None,
             "within_s": within_s,
@@ -209,6 +223,7 @@ def format_table(f: dict) -> str:
             ("  its median delay, s", lambda d: "-" if d["latency_at_all_median_s"] is None
              else f"{d['latency_at_all_median_s']:.1f}"),
             ("decision lag (live), s", lambda d: f"{d['decision_lag_s']:.1f}"),
+            ("detection to ground plane", lambda d: d["conversion"]),
             ("alerts per vehicle-hour", lambda d: "-" if d["false_alarms_per_hour"] is None
              else f"{d['false_alarms_per_hour']:.2f}"),
             ("worrying per vehicle-hour", lambda d: "-" if d["worrying_per_hour"] is None
@@ -264,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     f = run(args.runs, args.hours, args.duration, args.jobs, args.within, progress)
     print(format_table(f))
     keys = ("detection_rate", "false_alarms_per_hour", "worrying_per_hour", "latency_s", "latency_median_s",
-            "decision_lag_s", "runs", "hours")
+            "decision_lag_s", "runs", "hours", "conversion")
     print(json.dumps({name: {k: f[name][k] for k in keys} for name in SETTINGS}))
     return 0
 

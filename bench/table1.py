@@ -1,10 +1,12 @@
 """The paper's Table 1, measured: Kalman tracking per UAV, CI fusion, smoothing of the fused track.
 
-    python -m bench.table1 [--seeds 20] [--sigma-m 1.3] [--out out/table1]
+    python -m bench.table1 [--seeds 20] [--sigma-m 1.3] [--out out/table1] [--conversion paper|ground]
 
 For each seed: the ``paper`` town route (sitl.paper_series), two UAVs on the station-keeping
 orbit of ERRATA point 12 with the paper's noise, each measuring range/azimuth/elevation at 2 Hz.
-Per UAV the measurements are converted to the ground plane (eq. 5-6, debiased) and tracked by
+Per UAV the measurements are converted to the ground plane (eq. 5-6, debiased; ``--conversion ground``:
+the project's chain instead conditions the 3D conversion on the target's known height below the UAV,
+payload.maths.ground_constraint, see :func:`ground_measurements`) and tracked by
 the Singer Kalman filter (eq. 1-9, initialised from the first three measurements, eq. 7); the two
 tracks are fused by Covariance Intersection at every step (eq. 12-13, trace criterion) and the
 fused track is smoothed (Rauch-Tung-Striebel over the fused estimates, ERRATA point 8). All seeds
@@ -33,6 +35,7 @@ from scipy.stats import chi2
 
 from groundlink.maths.smoothing import rts_smooth
 from payload.maths.fusion import covariance_intersection_pairs
+from payload.maths.ground_constraint import DEFAULT_SIGMA_HEIGHT_M, spherical_to_ground_constrained
 from payload.maths.kalman import kalman_predict, kalman_update, nees
 from payload.maths.measurement import spherical_to_ground
 from payload.maths.singer import (
@@ -60,6 +63,9 @@ ROW_NAMES = {
     "smoothed": "Smoothing with CI",
 }
 FIRST_STEP = 2  # the filter starts at the third measurement (eq. 7)
+CONVERSIONS = ("paper", "ground")
+"""Detection-to-ground-plane conversions of :func:`ground_measurements`."""
+GROUND_Z_M = 0.0  # the paper series' ground (sitl.paper_series.measure's ground_z_m)
 
 
 @dataclass(frozen=True)
@@ -70,16 +76,29 @@ class Tracks:
     P: np.ndarray
 
 
-def ground_measurements(series: list[MeasurementSeries]) -> tuple[np.ndarray, np.ndarray]:
-    """Stack one UAV's series over runs: z (n, K, 2) ENU ground-plane positions, R (n, K, 2, 2)."""
+def ground_measurements(series: list[MeasurementSeries], conversion: str = "paper",
+                        ground_z_m: float = GROUND_Z_M) -> tuple[np.ndarray, np.ndarray]:
+    """Stack one UAV's series over runs: z (n, K, 2) ENU ground-plane positions, R (n, K, 2, 2).
+
+    ``conversion`` (:data:`CONVERSIONS`): ``"paper"`` is eq. 5-6 (debiased), the detection's vertical
+    coordinate dropped; ``"ground"`` conditions the 3D converted detection on the target being on the
+    ground at ENU z = ``ground_z_m`` (payload.maths.ground_constraint: height above the ground = UAV z -
+    ground z, sigma_height_m = DEFAULT_SIGMA_HEIGHT_M); sitl.paper_series.measure puts the target at
+    ``ground_z_m = 0``.
+    """
+    if conversion not in CONVERSIONS:
+        raise ValueError(f"conversion={conversion!r}: not one of {', '.join(CONVERSIONS)}")
     zs, Rs = [], []
     for s in series:
         k = len(s.t_s)
-        offset, cov = spherical_to_ground(
-            s.range_m, s.azimuth_rad, s.elevation_rad,
-            np.full(k, s.noise.sigma_range_m), np.full(k, s.noise.sigma_azimuth_rad),
-            np.full(k, s.noise.sigma_elevation_rad), method="debiased",
-        )
+        sig = (s.range_m, s.azimuth_rad, s.elevation_rad, np.full(k, s.noise.sigma_range_m),
+               np.full(k, s.noise.sigma_azimuth_rad), np.full(k, s.noise.sigma_elevation_rad))
+        if conversion == "paper":
+            offset, cov = spherical_to_ground(*sig, method="debiased")
+        else:
+            offset, cov = spherical_to_ground_constrained(
+                *sig, height_above_ground_m=s.uav_pos_enu[:, 2] - ground_z_m,
+                sigma_height_m=DEFAULT_SIGMA_HEIGHT_M, method="debiased")
         zs.append(s.uav_pos_enu[:, :2] + offset)
         Rs.append(cov)
     return np.stack(zs), np.stack(Rs)
@@ -187,8 +206,10 @@ def plot(path: Path, truth_pos: np.ndarray, rows: dict[str, Tracks], z1: np.ndar
 
 
 def run(seeds: int, sigma_m: float, T: float = DEFAULT_T_S, alpha: float = DEFAULT_ALPHA,
-        progress=None) -> dict:
-    """Measure Table 1 over ``seeds`` runs; returns the figures and the per-run arrays for plotting."""
+        progress=None, conversion: str = "paper") -> dict:
+    """Measure Table 1 over ``seeds`` runs; returns the figures and the per-run arrays for plotting.
+
+    ``conversion``: that of :func:`ground_measurements` ("paper": eq. 5-6, the reproduction)."""
     truths, series1, series2 = [], [], []
     for s in range(seeds):
         truth, (m1, m2) = paper_measurements(seed=s, n_uavs=2)
@@ -205,8 +226,8 @@ def run(seeds: int, sigma_m: float, T: float = DEFAULT_T_S, alpha: float = DEFAU
     if not np.allclose(dt, T):
         raise ValueError(f"scenario sampling {dt.min()}..{dt.max()} s differs from the filter's T={T} s")
     F, Q = singer_transition(T, alpha), singer_process_noise(T, alpha, sigma_m)
-    z1, R1 = ground_measurements(series1)
-    z2, R2 = ground_measurements(series2)
+    z1, R1 = ground_measurements(series1, conversion)
+    z2, R2 = ground_measurements(series2, conversion)
     z1, R1, z2, R2 = z1[:, :K], R1[:, :K], z2[:, :K], R2[:, :K]
     kf1 = kalman_track(z1, R1, F, Q, T)
     kf2 = kalman_track(z2, R2, F, Q, T)
@@ -227,6 +248,7 @@ def run(seeds: int, sigma_m: float, T: float = DEFAULT_T_S, alpha: float = DEFAU
     figures["nees_uav2_in_bounds"] = round(inside2, 3)
     figures["seeds"] = seeds
     figures["sigma_m"] = sigma_m
+    figures["conversion"] = conversion
     return {"figures": figures, "rows": rows, "truth_pos": truths_pos, "z1": z1, "z2": z2}
 
 
@@ -237,7 +259,8 @@ def format_table(f: dict) -> str:
 
     lines = [
         f"Table 1 side by side: paper (one run of its Devizes route) vs groundwatch ({f['seeds']} seeds of "
-        f"the paper-like town route, sigma_m = {f['sigma_m']} m/s^2)",
+        f"the paper-like town route, sigma_m = {f['sigma_m']} m/s^2, conversion "
+        f"{f.get('conversion', 'paper')})",
         f"{'':24s} {'paper mean':>16s} {'ours mean':>16s} {'paper max':>16s} {'ours max':>16s} "
         f"{'ours worst max':>16s}",
     ]
@@ -267,6 +290,9 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"Singer acceleration standard deviation, m/s^2 (default {DEFAULT_SIGMA_M})")
     parser.add_argument("--out", type=Path, default=Path("out/table1"),
                         help="directory for the PNG (default out/table1)")
+    parser.add_argument("--conversion", choices=CONVERSIONS, default="paper",
+                        help="detection to ground plane: paper (eq. 5-6, default) or ground (the ground "
+                             "constraint of the project's chain)")
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error(f"--seeds={args.seeds}: must be >= 1")
@@ -274,14 +300,14 @@ def main(argv: list[str] | None = None) -> int:
     def progress(msg: str) -> None:
         print(f"[table1] {msg}", file=sys.stderr, flush=True)
 
-    result = run(args.seeds, args.sigma_m, progress=progress)
+    result = run(args.seeds, args.sigma_m, progress=progress, conversion=args.conversion)
     f = result["figures"]
     png = args.out / "table1_trajectory.png"
     plot(png, result["truth_pos"], result["rows"], result["z1"], result["z2"])
     print(format_table(f))
     print(f"trajectory plot: {png}")
     keys = ("kf1_mean", "kf1_max", "kf2_mean", "kf2_max", "ci_mean", "ci_max", "smoothed_mean",
-            "smoothed_max", "nees_mean", "nees_in_bounds", "seeds")
+            "smoothed_max", "nees_mean", "nees_in_bounds", "seeds", "conversion")
     print(json.dumps({k: f[k] for k in keys}))
     return 0
 

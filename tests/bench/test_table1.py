@@ -47,3 +47,18 @@ def test_main_prints_table_png_and_json_last(tmp_path, capsys):
         assert len(last[key]) == 2 and all(v > 0 for v in last[key])
     assert last["seeds"] == 2 and isinstance(last["nees_mean"], float)
     assert (tmp_path / "table1_trajectory.png").stat().st_size > 10_000
+
+
+def test_ground_conversion_tightens_every_row_and_names_itself():
+    # the ground constraint conditions each detection on the target's height: errors fall in every row
+    ground = table1.run(seeds=4, sigma_m=0.9, conversion="ground")["figures"]
+    paper = table1.run(seeds=4, sigma_m=0.9)["figures"]
+    assert ground["conversion"] == "ground" and paper["conversion"] == "paper"
+    for key in ("kf1_mean", "kf2_mean", "ci_mean", "smoothed_mean"):
+        assert np.all(np.array(ground[key]) < np.array(paper[key])), key
+
+
+def test_ground_measurements_refuses_an_unknown_conversion():
+    _, series = table1.paper_measurements(seed=0, n_uavs=1)
+    with pytest.raises(ValueError, match="conversion='flat'"):
+        table1.ground_measurements(series, "flat")
