@@ -9,7 +9,8 @@ One loop on one thread (zenoh callbacks only queue, payload.adapters.zenoh_bus):
    gives the same vehicle the same id), so the same id from several UAVs is one vehicle. Per track
    the estimates are kept in time order and an estimate not after the track's newest one (the same
    (id, t) from another UAV, or a late one) is a duplicate, counted and dropped.
-3. **The chain, online on the message clock** (groundlink.chain ``live_step``): fixed-lag smoothing
+3. **The chain, online on the message clock** (groundlink.chain ``live_steps``: the tracks of one
+   batch stepped together, those due to decide decided in one batched run): fixed-lag smoothing
    of the fused estimates, modes, mode strings, behaviour rules and alert extraction at each
    (track, behaviour)'s first appearance, decided once the profile's decision lag has passed, at a
    cost per estimate independent of the track's age. The modes of the samples it decides come back
@@ -59,7 +60,7 @@ from groundlink.adapters.zenoh_in import FusedTracksIn, decode_fused
 from groundlink.alerting import Alerter
 from groundlink.alerts import LEVEL_RANK, RaisedBehaviour, RepeatFilter
 from groundlink.chain import Alert as ChainAlert
-from groundlink.chain import Decided, LiveConfig, LiveTrack, live_flush, live_step
+from groundlink.chain import Decided, LiveConfig, LiveTrack, live_flushes, live_steps
 from groundlink.config import Config, ConfigError, load_config
 from groundlink.record import Record
 from payload import keys, wire
@@ -307,6 +308,8 @@ class GroundLinkApp:
         if self.t_latest_s is None or t > self.t_latest_s:
             self.t_latest_s = t
         kept: list[int] = []
+        rows: list[int] = []
+        taken: list[tuple[int, _Track]] = []
         for j, tid_raw in enumerate(batch.track_id.tolist()):
             tid = int(tid_raw)
             tr = self.tracks.get(tid)
@@ -321,19 +324,26 @@ class GroundLinkApp:
                 c.tracks_opened += 1
             c.estimates += 1
             tr.last_t_s, tr.seen_by = t, batch.uav_id
-            try:
-                tr.live, alerts, decided = live_step(tr.live, t, batch.state[j], batch.covariance[j],
-                                                     self.live_config)
-            except ValueError as exc:
-                self._error("chain", exc)
-                continue
-            kept.append(j)
-            tr.add_decided(decided)
-            for a in alerts:
-                self._raise(tid, a, tr.seen_by)
-            tr.since_modes += 1
-            if tr.since_modes >= self._modes_every:
-                self._record_modes(tid, tr, final=False)
+            rows.append(j)
+            taken.append((tid, tr))
+        if rows:
+            idx = np.array(rows)
+            # the batch's tracks stepped together: one batched chain run across those due to decide
+            results, errors = live_steps([tr.live for _, tr in taken], t, batch.state[idx],
+                                         batch.covariance[idx], self.live_config)
+            stepped = zip(rows, taken, results, strict=True)
+            for b, (j, (tid, tr), (live, alerts, decided)) in enumerate(stepped):
+                if b in errors:
+                    self._error("chain", errors[b])
+                    continue
+                tr.live = live
+                kept.append(j)
+                tr.add_decided(decided)
+                for a in alerts:
+                    self._raise(tid, a, tr.seen_by)
+                tr.since_modes += 1
+                if tr.since_modes >= self._modes_every:
+                    self._record_modes(tid, tr, final=False)
         if kept and self.record is not None:
             idx = np.array(kept)
             st = batch.state[idx]
@@ -370,14 +380,17 @@ class GroundLinkApp:
             return []
         limit = self.t_latest_s - self.config.tracks.timeout_s
         stale = [tid for tid, tr in self.tracks.items() if everything or tr.last_t_s < limit]
-        for tid in stale:
-            tr = self.tracks.pop(tid)
-            try:
-                tr.live, alerts, decided = live_flush(tr.live, self.live_config)
-                tr.add_decided(decided)
-            except ValueError as exc:
-                self._error("chain", exc)
+        if not stale:
+            return stale
+        closing = [self.tracks.pop(tid) for tid in stale]
+        results, errors = live_flushes([tr.live for tr in closing], self.live_config)
+        for b, (tid, tr, (live, alerts, decided)) in enumerate(zip(stale, closing, results, strict=True)):
+            if b in errors:
+                self._error("chain", errors[b])
                 alerts = []
+            else:
+                tr.live = live
+                tr.add_decided(decided)
             for a in alerts:
                 self._raise(tid, a, tr.seen_by)
             self._record_modes(tid, tr, final=True)
@@ -392,7 +405,7 @@ class GroundLinkApp:
         return stale
 
     def _record_modes(self, track_id: int, tr: _Track, final: bool) -> None:
-        """The modes of a track's decided samples, as the chain decided them (live_step / live_flush
+        """The modes of a track's decided samples, as the chain decided them (live_steps / live_flushes
         return them), into the record's mode timeline once per half a history of estimates (and at the
         end): a few record transactions per track, no recognition of its own."""
         tr.since_modes = 0

@@ -53,9 +53,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from groundlink.behaviours import LEVELS, Kinematics, Library, Raised, evaluate, load_library, rule_masks
-from groundlink.maths.matching import collapse_runs, count, mode_string
-from groundlink.maths.modes import classify, decision_lag_samples
+from groundlink.behaviours import LEVELS, Kinematics, Library, Raised, load_library
+from groundlink.behaviours.evaluate import window_condition
+from groundlink.behaviours.features import window_values
+from groundlink.maths.matching import collapse_runs, is_subsequence, mode_string
+from groundlink.maths.modes import classify_many, decision_lag_samples
 from groundlink.maths.smoothing import fixed_lag_smooth, rts_smooth
 from groundlink.profile import Profile, load_profile
 from groundlink.recognition import Recognition, recognise
@@ -661,34 +663,110 @@ class LiveTrack:
         return float(self.t_s[-1]) if self.t_s.size else None
 
 
+_NOTHING = Decided(np.zeros(0), np.zeros(0, dtype=np.int8))
+for _a in (_NOTHING.t_s, _NOTHING.modes):
+    _a.setflags(write=False)
+
+Stepped = tuple[LiveTrack, list[Alert], Decided]
+
+
 def live_step(
     track: LiveTrack, t_s: float, x_f: np.ndarray, P_f: np.ndarray, config: LiveConfig
 ) -> tuple[LiveTrack, list[Alert], Decided]:
     """Add one fused estimate (``x_f`` (6,), ``P_f`` (6, 6)) of a track; every ``config.every_samples``
     estimates, decide the samples that can be (section comment above): their alerts and their modes.
-    State in, state out."""
-    x_new = np.asarray(x_f, dtype=float).reshape(1, 6)
-    P_new = np.asarray(P_f, dtype=float).reshape(1, 6, 6)
-    newest = track.newest_t_s
-    if not math.isfinite(float(t_s)):
-        raise ValueError(f"t_s={t_s!r}: must be finite (s)")
-    if newest is not None and not float(t_s) > newest:
-        raise ValueError(f"t_s={float(t_s)!r}: must be after the track's previous estimate at {newest!r}")
-    if not (np.isfinite(x_new).all() and np.isfinite(P_new).all()):
-        raise ValueError(f"x_f, P_f at t_s={float(t_s)!r}: must be finite")
-    tr = replace(track, raw_t_s=np.append(track.raw_t_s, float(t_s)),
-                 raw_x_f=np.concatenate([track.raw_x_f, x_new]),
-                 raw_cov=np.concatenate([track.raw_cov, P_new]), pending=track.pending + 1)
-    if tr.pending < config.every_samples:
-        return tr, [], Decided()
-    return _live_run(tr, config, final=False)
+    State in, state out. (:func:`live_steps` of one track.)"""
+    (out,), errors = live_steps([track], [t_s], np.reshape(x_f, (1, 6)), np.reshape(P_f, (1, 6, 6)), config)
+    if errors:
+        raise errors[0]
+    return out
+
+
+def live_steps(
+    tracks: Sequence[LiveTrack], t_s, x_f: np.ndarray, P_f: np.ndarray, config: LiveConfig
+) -> tuple[list[Stepped], dict[int, ValueError]]:
+    """One estimate each of n tracks (a fused batch: ``t_s`` (n,) or one time, ``x_f`` (n, 6),
+    ``P_f`` (n, 6, 6)), the tracks due to decide (every ``config.every_samples`` estimates) decided
+    together: one batched smoothing, classification and rule evaluation across them
+    (:func:`_live_runs`), each track's results those of :func:`live_step` on it alone.
+
+    Returns:
+        ``[(track, alerts, decided)]`` per input track, in order, and the refused estimates by index
+        (a ValueError naming the field: a time not finite or not after the track's previous estimate,
+        a state or covariance not finite); a refused estimate leaves its track as it was.
+    """
+    n = len(tracks)
+    t = np.broadcast_to(np.asarray(t_s, dtype=float), (n,))
+    x = np.asarray(x_f, dtype=float).reshape(n, 6)
+    P = np.asarray(P_f, dtype=float).reshape(n, 6, 6)
+    finite = np.isfinite(x).all(axis=1) & np.isfinite(P).all(axis=(1, 2))
+    out: list = [None] * n
+    errors: dict[int, ValueError] = {}
+    due: list[int] = []
+    for i, track in enumerate(tracks):
+        ti = float(t[i])
+        newest = track.newest_t_s
+        if not math.isfinite(ti):
+            errors[i] = ValueError(f"t_s={ti!r}: must be finite (s)")
+        elif newest is not None and not ti > newest:
+            errors[i] = ValueError(f"t_s={ti!r}: must be after the track's previous estimate at {newest!r}")
+        elif not finite[i]:
+            errors[i] = ValueError(f"x_f, P_f at t_s={ti!r}: must be finite")
+        if i in errors:
+            out[i] = (track, [], _NOTHING)
+            continue
+        tr = replace(track, raw_t_s=np.append(track.raw_t_s, ti),
+                     raw_x_f=np.concatenate([track.raw_x_f, x[i : i + 1]]),
+                     raw_cov=np.concatenate([track.raw_cov, P[i : i + 1]]), pending=track.pending + 1)
+        if tr.pending < config.every_samples:
+            out[i] = (tr, [], _NOTHING)
+        else:
+            out[i] = tr
+            due.append(i)
+    _decide(tracks, out, errors, due, config, final=False)
+    return out, errors
 
 
 def live_flush(track: LiveTrack, config: LiveConfig) -> tuple[LiveTrack, list[Alert], Decided]:
     """At the end of a track (deleted, or the end of a record): decide every sample left."""
-    if track.raw_t_s.size == 0 and track.modes.size == track.t_s.size:
-        return track, [], Decided()
-    return _live_run(track, config, final=True)
+    (out,), errors = live_flushes([track], config)
+    if errors:
+        raise errors[0]
+    return out
+
+
+def live_flushes(
+    tracks: Sequence[LiveTrack], config: LiveConfig
+) -> tuple[list[Stepped], dict[int, ValueError]]:
+    """:func:`live_flush` of n tracks, decided together (as :func:`live_steps`; the same returns)."""
+    out: list = [(tr, [], _NOTHING) for tr in tracks]
+    due = [i for i, tr in enumerate(tracks) if not (tr.raw_t_s.size == 0 and tr.modes.size == tr.t_s.size)]
+    errors: dict[int, ValueError] = {}
+    for i in due:
+        out[i] = tracks[i]
+    _decide(tracks, out, errors, due, config, final=True)
+    return out, errors
+
+
+def _decide(tracks: Sequence[LiveTrack], out: list, errors: dict[int, ValueError], due: list[int],
+            config: LiveConfig, final: bool) -> None:
+    """Run the due tracks (``out[i]``: the track with its new estimate) together into ``out``; should
+    the run refuse (a ValueError: say a singular covariance), each alone, so that only the track at fault
+    is refused (``errors[i]``, ``out[i]`` its track as it was before)."""
+    if not due:
+        return
+    try:
+        results = _live_runs([out[i] for i in due], config, final)
+    except ValueError as exc:
+        if len(due) == 1:
+            errors[due[0]] = exc
+            out[due[0]] = (tracks[due[0]], [], _NOTHING)
+        else:
+            for i in due:
+                _decide(tracks, out, errors, [i], config, final)
+        return
+    for i, res in zip(due, results, strict=True):
+        out[i] = res
 
 
 @functools.lru_cache(maxsize=64)
@@ -700,70 +778,57 @@ def _singer_fq(dt: float, alpha: float, sigma_m: float) -> tuple[np.ndarray, np.
 
 
 def _live_transitions(t_s: np.ndarray, alpha: float, sigma_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_transitions` (the same rounding of the intervals, the same F and Q), with F, Q cached."""
-    K = t_s.shape[0]
-    F = np.empty((K, 6, 6))
-    Q = np.empty((K, 6, 6))
-    F[0], Q[0] = np.eye(6), 0.0
-    dt = np.round(np.diff(t_s), 6)
+    """:func:`_transitions` (the same rounding of the intervals, the same F and Q), with F, Q cached, of
+    n tracks of one length: t_s (n, K) -> F, Q (n, K, 6, 6)."""
+    n, K = t_s.shape
+    F = np.empty((n, K, 6, 6))
+    Q = np.empty((n, K, 6, 6))
+    F[:, 0], Q[:, 0] = np.eye(6), 0.0
+    dt = np.round(np.diff(t_s, axis=1), 6)
+    F1, Q1 = F[:, 1:], Q[:, 1:]
     for d in np.unique(dt):
-        sel = np.flatnonzero(dt == d) + 1
-        F[sel], Q[sel] = _singer_fq(float(d), float(alpha), float(sigma_m))
+        sel = dt == d
+        F1[sel], Q1[sel] = _singer_fq(float(d), float(alpha), float(sigma_m))
     return F, Q
 
 
-def _uses_stop_duration(rule) -> bool:
-    return any(c.kind == "feature" and c.feature == "stop_duration_s" for c in rule.when)
-
-
-def _smooth_final(tr: LiveTrack, config: LiveConfig, final: bool) -> LiveTrack:
-    """Move the raw estimates whose fixed-lag estimate is final into the kept smoothed samples."""
+def _smooth_final(trs: list[LiveTrack], config: LiveConfig, final: bool) -> list[LiveTrack]:
+    """Move the raw estimates whose fixed-lag estimate is final into the kept smoothed samples, tracks
+    with as many raw estimates smoothed together (fixed_lag_smooth over (n, r, 6))."""
     S = config.smoother_lag_samples
-    r = tr.raw_t_s.size
-    n = r if final else max(r - S, 0)
-    if n == 0:
-        return tr
-    F, Q = _live_transitions(tr.raw_t_s, config.alpha, config.sigma_m)
-    xs, Ps = fixed_lag_smooth(tr.raw_x_f, tr.raw_cov, F, Q, S)  # = smooth_estimates(..., lag=S)
-    t_new, x_new = tr.raw_t_s[:n], xs[:n]
-    speed = np.hypot(x_new[:, 1], x_new[:, 4])  # groundlink.behaviours.features: stop_duration_s
-    stopped = speed < config.behaviours.features.stop_speed_mps
-    stop_new = np.zeros(n)
-    if tr.t_s.size:
-        prev_t, prev_stop = float(tr.t_s[-1]), float(tr.stop_s[-1])
-        prev_stopped = bool(np.hypot(tr.x[-1, 1], tr.x[-1, 4]) < config.behaviours.features.stop_speed_mps)
-    else:
-        prev_t, prev_stop, prev_stopped = math.nan, 0.0, False
-    for j in range(n):
-        tj = float(t_new[j])
-        stop_new[j] = prev_stop + (tj - prev_t) if (stopped[j] and prev_stopped) else 0.0
-        prev_t, prev_stop, prev_stopped = tj, stop_new[j], bool(stopped[j])
-    return replace(tr, raw_t_s=tr.raw_t_s[n:], raw_x_f=tr.raw_x_f[n:], raw_cov=tr.raw_cov[n:],
-                   t_s=np.concatenate([tr.t_s, t_new]), x=np.concatenate([tr.x, x_new]),
-                   P=np.concatenate([tr.P, Ps[:n]]), stop_s=np.concatenate([tr.stop_s, stop_new]))
-
-
-_POINTWISE = ("closest_return_m",)  # features costing (K, window) in features.compute: taken where decided
-
-
-def _pointwise(cond) -> bool:
-    """Conditions computed at the decided samples only (evaluate computes them at every sample of the
-    window: (K, window) work, or a Python loop over K): closest_return_m, collapsed counts."""
-    return (cond.kind == "feature" and cond.feature in _POINTWISE) or (cond.kind == "count" and cond.collapse)
-
-
-def _closest_return_at(xy: np.ndarray, idx: np.ndarray, window: int, return_path_m: float) -> np.ndarray:
-    """groundlink.behaviours.features' ``closest_return_m`` (the same definition and arithmetic) at the
-    samples ``idx`` (n,) of ``xy`` (K, 2) only: (n,)."""
-    step = np.concatenate([[0.0], np.hypot(*np.diff(xy, axis=0).T)])
-    path = np.cumsum(step)
-    kk = np.asarray(idx)
-    j = kk[:, None] - np.arange(window)[None, :]
-    valid = j >= 0
-    jc = np.where(valid, j, 0)
-    far = valid & (path[kk][:, None] - path[jc] >= return_path_m)
-    d = np.hypot(xy[jc, 0] - xy[kk, 0][:, None], xy[jc, 1] - xy[kk, 1][:, None])
-    return np.where(far, d, np.inf).min(axis=1)
+    stop_mps = config.behaviours.features.stop_speed_mps
+    out = list(trs)
+    by_len: dict[int, list[int]] = {}
+    for i, tr in enumerate(trs):
+        by_len.setdefault(tr.raw_t_s.size, []).append(i)
+    for r, idx in by_len.items():
+        n = r if final else max(r - S, 0)
+        if n == 0:
+            continue
+        group = [trs[i] for i in idx]
+        t = np.stack([tr.raw_t_s for tr in group])
+        F, Q = _live_transitions(t, config.alpha, config.sigma_m)
+        x_f = np.stack([tr.raw_x_f for tr in group])
+        P_f = np.stack([tr.raw_cov for tr in group])
+        xs, Ps = fixed_lag_smooth(x_f, P_f, F, Q, S)  # = smooth_estimates(..., lag=S) of each track
+        x_new = xs[:, :n]
+        stopped = np.hypot(x_new[..., 1], x_new[..., 4]) < stop_mps  # groundlink.behaviours.features
+        kept = np.array([tr.t_s.size > 0 for tr in group])
+        prev_t = np.array([tr.t_s[-1] if k else math.nan for tr, k in zip(group, kept, strict=True)])
+        prev_stop = np.array([tr.stop_s[-1] if k else 0.0 for tr, k in zip(group, kept, strict=True)])
+        prev_stopped = np.array([bool(np.hypot(tr.x[-1, 1], tr.x[-1, 4]) < stop_mps) if k else False
+                                 for tr, k in zip(group, kept, strict=True)])
+        stop_new = np.zeros((len(group), n))
+        for j in range(n):  # stop_duration_s, carried
+            tj = t[:, j]
+            stop_new[:, j] = np.where(stopped[:, j] & prev_stopped, prev_stop + (tj - prev_t), 0.0)
+            prev_t, prev_stop, prev_stopped = tj, stop_new[:, j], stopped[:, j]
+        for b, (i, tr) in enumerate(zip(idx, group, strict=True)):
+            out[i] = replace(tr, raw_t_s=tr.raw_t_s[n:], raw_x_f=tr.raw_x_f[n:], raw_cov=tr.raw_cov[n:],
+                             t_s=np.concatenate([tr.t_s, t[b, :n]]), x=np.concatenate([tr.x, x_new[b]]),
+                             P=np.concatenate([tr.P, Ps[b, :n]]),
+                             stop_s=np.concatenate([tr.stop_s, stop_new[b]]))
+    return out
 
 
 def _evidence(v) -> float | int | None:
@@ -774,101 +839,173 @@ def _evidence(v) -> float | int | None:
     return int(f) if f.is_integer() else round(f, 3)
 
 
-def _rule_at(lib: Library, rule, modes: np.ndarray, kin: Kinematics, idx: np.ndarray) -> list[list[Raised]]:
-    """groundlink.behaviours.evaluate of one rule at the samples ``idx`` (n,) of a window (K,)."""
-    if not any(_pointwise(c) for c in rule.when):
-        raised = evaluate(replace(lib, rules=(rule,)), modes, kin)
-        return [raised[i] for i in idx]
-    text = mode_string(modes)
-    holds = np.ones(idx.size, dtype=bool)
-    values: dict[str, np.ndarray] = {}
-    for cond in rule.when:
-        if _pointwise(cond):
-            if cond.kind == "count":  # evaluate: count in the run-collapsed window string
-                W, pats = rule.window, list(cond.patterns)
-                v = np.array([float(count(collapse_runs(text[max(0, k - W + 1) : k + 1]), pats))
-                              for k in idx.tolist()])
-            else:
-                xy = np.asarray(kin.xy, float)
-                v = _closest_return_at(xy, idx, rule.window, lib.features.return_path_m)
-            ok = np.ones(idx.size, dtype=bool)
-            if cond.min is not None:
-                ok &= v >= cond.min
-            if cond.max is not None:
-                ok &= v <= cond.max
-        else:
-            ok_all, vals = rule_masks(lib, replace(rule, when=(cond,)), text, kin)
-            ok, v = ok_all[idx], next(iter(vals.values()))[idx]
-        holds &= ok
-        label = cond.label
-        while label in values:
-            label += "'"
-        values[label] = v
-    return [[Raised(rule.name, rule.level, {lb: _evidence(v[i]) for lb, v in values.items()})]
-            if holds[i] else [] for i in range(idx.size)]
+def _may_hold(cond, union: str) -> bool:
+    """False only when a mode-string condition cannot hold in any window within ``union`` (a string
+    holding every window asked): a count or runs with ``min`` > 0 needs one of its patterns or symbols
+    (a collapsed window is a substring of the collapsed union), an approximate match with
+    ``require_in_order`` needs those symbols in order. Exact: it never refuses a window that holds."""
+    if cond.kind == "count":
+        if cond.min is None or cond.min <= 0:
+            return True
+        s = collapse_runs(union) if cond.collapse else union
+        return any(p in s for p in cond.patterns)
+    if cond.kind == "runs":
+        return cond.min is None or cond.min <= 0 or any(c in union for c in cond.symbols)
+    if cond.kind == "approx" and cond.require_in_order:
+        return is_subsequence(cond.require_in_order, union)
+    return True
 
 
-def _rule_raised(
-    tr: LiveTrack, modes: np.ndarray, d: int, last: int, config: LiveConfig, final: bool
-) -> list[list[Raised]]:
-    """The behaviours raised at kept samples d .. last, each rule over its own window only."""
+@dataclass
+class _Job:
+    """One track decided in a run: kept samples d .. last are decided, ``modes`` (d + n,) all kept modes,
+    ``text`` their mode string, ``seen`` the track's samples so far."""
+
+    tr: LiveTrack
+    d: int
+    last: int
+    modes: np.ndarray
+    text: str
+    seen: int
+
+
+def _feature_at(name: str, jobs: list[_Job], qj: np.ndarray, qk: np.ndarray, window: int,
+                params) -> np.ndarray:
+    """A feature at the queried samples (kept index qk of job qj, each over the rule's window ending
+    there): groundlink.behaviours.features over the jobs' windows laid end to end; stop_duration_s
+    (not bounded by a window) is the duration the live track carries."""
+    if name == "stop_duration_s":
+        return np.array([jobs[j].tr.stop_s[k] for j, k in zip(qj.tolist(), qk.tolist(), strict=True)])
+    used = np.unique(qj)
+    offset = np.zeros(len(jobs), dtype=np.int64)
+    xs, ts, o = [], [], 0
+    for j in used.tolist():
+        jb = jobs[j]
+        s0 = max(0, jb.d - window + 1)
+        xs.append(jb.tr.x[s0 : jb.last + 1])
+        ts.append(jb.tr.t_s[s0 : jb.last + 1])
+        offset[j] = o - s0
+        o += jb.last + 1 - s0
+    x, t = np.concatenate(xs), np.concatenate(ts)
+    hi = offset[qj] + qk
+    lo = offset[qj] + np.maximum(qk - window + 1, 0)
+    return window_values(name, Kinematics(t, x[:, [0, 3]], x[:, [1, 4]]), lo, hi, window, params)
+
+
+def _rules_raised(jobs: list[_Job], config: LiveConfig, final: bool) -> list[list[list[Raised]]]:
+    """The behaviours raised at each job's decided samples d .. last (per job, per sample, in the
+    library's rule order), every rule at the decided samples only, each over its own window, all jobs
+    together: a rule's mode-string conditions first ruled out per track where they cannot hold
+    (:func:`_may_hold`), its features at the remaining samples across all tracks at once (the costly
+    ``closest_return_m`` last, only where the others hold), its string conditions at the samples still
+    holding (groundlink.behaviours.evaluate.window_condition)."""
     lib = config.behaviours
-    n = last - d + 1
-    out: list[list[Raised]] = [[] for _ in range(n)]
-    seen = tr.first_index + tr.t_s.size + tr.raw_t_s.size  # samples of the track so far
+    out: list[list[list[Raised]]] = [[[] for _ in range(jb.last - jb.d + 1)] for jb in jobs]
     for rule in lib.rules:
-        s0 = max(0, d - rule.window + 1)
-        t, x, m = tr.t_s[s0 : last + 1], tr.x[s0 : last + 1], modes[s0 : last + 1]
-        xy, vel = x[:, [0, 3]], x[:, [1, 4]]
-        if tr.first_index + s0 > 0 and _uses_stop_duration(rule):
-            # one virtual sample before the window carries the stop duration of its first sample
-            c = float(tr.stop_s[s0])
-            moving = lib.features.stop_speed_mps + 1.0
-            t = np.concatenate([[t[0] - c if c > 0 else t[0] - 1.0], t])
-            xy = np.concatenate([xy[:1], xy])
-            vel = np.concatenate([[[0.0, 0.0] if c > 0 else [moving, 0.0]], vel])
-            m = np.concatenate([[-1], m]).astype(np.int8)
-        size = t.size
-        width = max((c.width for c in rule.when if c.kind == "approx" and not c.collapse), default=0)
-        if size < width and (seen >= width or not final):
-            # evaluate matches windows only once a track has `width` samples (any later sample holds
-            # them); virtual samples after the last decided one (trailing windows: unused) stand for them
-            pad = width - size
-            t = np.concatenate([t, t[-1] + np.arange(1, pad + 1)])
-            xy = np.concatenate([xy, np.repeat(xy[-1:], pad, axis=0)])
-            vel = np.concatenate([vel, np.repeat(vel[-1:], pad, axis=0)])
-            m = np.concatenate([m, np.full(pad, -1)]).astype(np.int8)
-        raised = _rule_at(lib, rule, m, Kinematics(t, xy, vel), np.arange(size - n, size))
-        for i, per in enumerate(raised):
-            out[i].extend(per)
+        W = rule.window
+        strings = [c for c in rule.when if c.kind != "feature"]
+        live = [j for j, jb in enumerate(jobs)
+                if all(_may_hold(c, jb.text[max(0, jb.d - W + 1) : jb.last + 1]) for c in strings)]
+        if not live:
+            continue
+        qj = np.concatenate([np.full(jobs[j].last - jobs[j].d + 1, j) for j in live])
+        qk = np.concatenate([np.arange(jobs[j].d, jobs[j].last + 1) for j in live])
+        holds = np.ones(qj.size, dtype=bool)
+        values: dict[int, np.ndarray] = {}
+        order = sorted(range(len(rule.when)), key=lambda c: (rule.when[c].kind != "feature",
+                                                             rule.when[c].feature == "closest_return_m"))
+        for c in order:
+            sel = np.flatnonzero(holds)
+            if sel.size == 0:
+                break
+            cond = rule.when[c]
+            v = np.full(qj.size, np.nan)
+            if cond.kind == "feature":
+                v[sel] = _feature_at(cond.feature, jobs, qj[sel], qk[sel], W, lib.features)
+                ok = np.ones(sel.size, dtype=bool)
+                if cond.min is not None:
+                    ok &= v[sel] >= cond.min
+                if cond.max is not None:
+                    ok &= v[sel] <= cond.max
+            else:
+                ok = np.zeros(sel.size, dtype=bool)
+                for i, q in enumerate(sel.tolist()):
+                    jb, k = jobs[int(qj[q])], int(qk[q])
+                    win = jb.text[max(0, k - W + 1) : k + 1]
+                    if (cond.kind == "approx" and not cond.collapse and len(win) < cond.width
+                            and (jb.seen >= cond.width or not final)):
+                        # evaluate matches width-symbol windows only in a track of at least `width` samples
+                        v[q], ok[i] = math.inf, False
+                    else:
+                        v[q], ok[i] = window_condition(lib, rule, cond, win)
+            holds[sel] = ok
+            values[c] = v
+        labels: list[str] = []
+        for cond in rule.when:
+            label = cond.label
+            while label in labels:
+                label += "'"
+            labels.append(label)
+        for q in np.flatnonzero(holds).tolist():
+            j, k = int(qj[q]), int(qk[q])
+            ev = {lb: _evidence(values[c][q]) for c, lb in enumerate(labels)}
+            out[j][k - jobs[j].d].append(Raised(rule.name, rule.level, ev))
     return out
 
 
-def _live_run(tr: LiveTrack, config: LiveConfig, final: bool) -> tuple[LiveTrack, list[Alert], Decided]:
-    tr = _smooth_final(tr, config, final)
+def _live_runs(trs: list[LiveTrack], config: LiveConfig, final: bool) -> list[Stepped]:
+    """Decide what the tracks can decide (the section comment above), all of them together: smoothing
+    (:func:`_smooth_final`), the classifier over each track's span (groundlink.maths.modes.classify_many,
+    tracks of one span length at once), the rules (:func:`_rules_raised`), then per track its alerts and
+    what it keeps."""
+    trs = _smooth_final(trs, config, final)
     prof = config.profile
-    m, d = tr.t_s.size, tr.modes.size
-    last = m - 1 if final else m - 1 - decision_lag_samples(prof)
-    if last < d:
-        return replace(tr, pending=0), [], Decided()
-    a = max(0, d - classifier_span_samples(prof))
-    p0 = m - tr.P.shape[0]  # kept index of the first covariance held
-    if a < p0:
-        raise AssertionError(f"live track {tr.track_id}: covariances from {p0} kept, {a} needed")
-    x = tr.x[a:]
-    new_modes = classify(tr.t_s[a:], x[:, [0, 3]], prof, x, tr.P[a - p0 :])[d - a : last - a + 1]
-    modes = np.concatenate([tr.modes, new_modes.astype(np.int8)])
-    raised = _rule_raised(tr, modes, d, last, config, final)
-    sl = slice(d, last + 1)
-    alerts, st = extract_alerts(tr.track_id, tr.t_s[sl], tr.x[sl][:, [0, 3]], raised, tr.alerts,
-                                config.min_absence_s)
-    decided = Decided(tr.t_s[sl].copy(), new_modes.astype(np.int8))
-    # keep what the next samples need: modes and kinematics over the longest rule window, the
-    # classifier's span of covariances (at least one sample, for the stop duration)
-    d_new = last + 1
-    cut = min(max(0, d_new - config.keep_samples), m - 1)
-    p_cut = max(p0, min(max(0, d_new - classifier_span_samples(prof)), m - 1))
-    tr = replace(tr, t_s=tr.t_s[cut:], x=tr.x[cut:], stop_s=tr.stop_s[cut:], modes=modes[cut:],
-                 P=tr.P[p_cut - p0 :], first_index=tr.first_index + cut, decided_t_s=float(tr.t_s[last]),
-                 pending=0, alerts=st)
-    return tr, alerts, decided
+    lag, span = decision_lag_samples(prof), classifier_span_samples(prof)
+    out: list = [None] * len(trs)
+    jobs: list[_Job] = []
+    where: list[int] = []
+    by_len: dict[int, list[tuple[int, int, int, int, int]]] = {}
+    for i, tr in enumerate(trs):
+        m, d = tr.t_s.size, tr.modes.size
+        last = m - 1 if final else m - 1 - lag
+        if last < d:
+            out[i] = (replace(tr, pending=0), [], _NOTHING)
+            continue
+        a = max(0, d - span)
+        p0 = m - tr.P.shape[0]  # kept index of the first covariance held
+        if a < p0:
+            raise AssertionError(f"live track {tr.track_id}: covariances from {p0} kept, {a} needed")
+        by_len.setdefault(m - a, []).append((i, d, last, a, p0))
+    new_modes: dict[int, np.ndarray] = {}
+    for rows in by_len.values():
+        x = np.stack([trs[i].x[a:] for i, _, _, a, _ in rows])
+        t = np.stack([trs[i].t_s[a:] for i, _, _, a, _ in rows])
+        P = np.stack([trs[i].P[a - p0 :] for i, _, _, a, p0 in rows])
+        modes = classify_many(t, x[..., [0, 3]], prof, x, P)
+        for b, (i, d, last, a, _) in enumerate(rows):
+            new_modes[i] = modes[b, d - a : last - a + 1].astype(np.int8)
+    for i in sorted(new_modes):
+        tr = trs[i]
+        d = tr.modes.size
+        last = d + new_modes[i].size - 1
+        modes = np.concatenate([tr.modes, new_modes[i]])
+        jobs.append(_Job(tr, d, last, modes, mode_string(modes),
+                         tr.first_index + tr.t_s.size + tr.raw_t_s.size))
+        where.append(i)
+    raised_all = _rules_raised(jobs, config, final)
+    for i, jb, raised in zip(where, jobs, raised_all, strict=True):
+        tr, d, last, m = jb.tr, jb.d, jb.last, jb.tr.t_s.size
+        sl = slice(d, last + 1)
+        alerts, st = extract_alerts(tr.track_id, tr.t_s[sl], tr.x[sl][:, [0, 3]], raised, tr.alerts,
+                                    config.min_absence_s)
+        decided = Decided(tr.t_s[sl].copy(), new_modes[i])
+        # keep what the next samples need: modes and kinematics over the longest rule window, the
+        # classifier's span of covariances (at least one sample, for the stop duration)
+        p0 = m - tr.P.shape[0]
+        d_new = last + 1
+        cut = min(max(0, d_new - config.keep_samples), m - 1)
+        p_cut = max(p0, min(max(0, d_new - span), m - 1))
+        out[i] = (replace(tr, t_s=tr.t_s[cut:], x=tr.x[cut:], stop_s=tr.stop_s[cut:], modes=jb.modes[cut:],
+                          P=tr.P[p_cut - p0 :], first_index=tr.first_index + cut,
+                          decided_t_s=float(tr.t_s[last]), pending=0, alerts=st), alerts, decided)
+    return out

@@ -141,14 +141,39 @@ def _approx(library: Library, rule: Rule, cond: Condition, text: str):
         for k, win in _windows(text, W):
             s = collapse_runs(win) if cond.collapse else win
             if s not in cache:
-                wins = windows_of(s, cond.width)
-                d = window_distances(cond.reference, s, cond.width, costs)
-                m = d <= cond.max_distance
-                if cond.require_in_order:
-                    m &= np.array([is_subsequence(cond.require_in_order, w) for w in wins])
-                cache[s] = (float(d.min()), float(m.sum()))
+                cache[s] = _approx_string(cond, s, costs)
             best[k], nmatch[k] = cache[s]
     return nmatch >= (cond.min or 1), best
+
+
+def _approx_string(cond: Condition, s: str, costs) -> tuple[float, float]:
+    """Best distance and the number of matching ``cond.width``-symbol windows of one string (all of it
+    when shorter)."""
+    wins = windows_of(s, cond.width)
+    d = window_distances(cond.reference, s, cond.width, costs)
+    m = d <= cond.max_distance
+    if cond.require_in_order:
+        m &= np.array([is_subsequence(cond.require_in_order, w) for w in wins])
+    return float(d.min()), float(m.sum())
+
+
+def window_condition(library: Library, rule: Rule, cond: Condition, window: str) -> tuple[float, bool]:
+    """A mode-string condition (count, runs, approx) at one sample only: its value and whether it holds,
+    ``window`` the rule's window ending at that sample (its last ``rule.window`` symbols, fewer at the
+    start of a track). Equals :func:`rule_masks`' value at that sample of any string ending with
+    ``window`` (the live ground link decides a few samples of a track at a time), at the cost of one
+    window instead of one per sample."""
+    if cond.kind == "feature":
+        raise ValueError(f"rule {rule.name!r}: feature {cond.feature!r} is not a mode-string condition")
+    if cond.collapse and cond.kind == "count":
+        v = float(count(collapse_runs(window), list(cond.patterns)))
+        return v, bool(_bounds(np.array([v]), cond)[0])
+    if cond.collapse:  # approx on the run-collapsed window (evaluate's per-window path)
+        costs = library.costs.get(cond.costs) if cond.costs else None
+        best, nmatch = _approx_string(cond, collapse_runs(window), costs)
+        return best, nmatch >= (cond.min or 1)
+    ok, v = _condition(library, rule, cond, window, None)
+    return float(v[-1]), bool(ok[-1])
 
 
 def _plain(v):

@@ -12,6 +12,13 @@ Features (units in the name):
 - ``turn_back_deg``: angle between the direction of travel over the window's first quarter and over its
   last quarter (chords of the positions, each at least ``min_chord_m`` long, else 0): a turn back, even by
   a three-point turn through a stop, is ~180.
+- ``u_turn_deg``: angle between the direction of travel over ``min_chord_m`` of path and over the last
+  ``min_chord_m`` of path up to k, the two chords ``u_turn_path_m`` of path apart (positions interpolated
+  along the distance driven between samples both faster than ``moving_speed_mps``: a standstill's
+  estimated speed is noise of 1-2 m/s and its jitter no path; 0 when the earlier chord starts
+  before the window or a chord is shorter than half ``min_chord_m``): a U-turn or a three-point turn
+  reverses within a few tens of metres of path (~180), driving round a block (90 deg turns a block,
+  100+ m, apart) does not (at most ~90).
 - ``stop_duration_s``: how long the track has been stopped (speed below ``stop_speed_mps``) at sample k,
   not limited by the window.
 - ``stopped_s``: total time stopped within the window.
@@ -30,6 +37,7 @@ import numpy as np
 FEATURES = (
     "heading_change_deg",
     "turn_back_deg",
+    "u_turn_deg",
     "stop_duration_s",
     "stopped_s",
     "path_length_m",
@@ -48,6 +56,7 @@ class FeatureParams:
     stop_speed_mps: float = 1.0
     min_chord_m: float = 10.0
     return_path_m: float = 300.0
+    u_turn_path_m: float = 40.0
 
 
 @dataclass(frozen=True)
@@ -78,22 +87,37 @@ def compute(name: str, kin: Kinematics, window: int, params: FeatureParams = Fea
         raise ValueError(f"feature={name!r}: not one of {', '.join(FEATURES)}")
     if window < 1:
         raise ValueError(f"window={window!r}: must be >= 1")
-    t, xy, vel = (np.asarray(a, float) for a in (kin.t_s, kin.xy, kin.vel))
-    K = t.shape[0]
-    speed = np.hypot(vel[:, 0], vel[:, 1])
-    dt = np.concatenate([[0.0], np.diff(t)])
-    step = np.concatenate([[0.0], np.hypot(*np.diff(xy, axis=0).T)])  # distance from k-1 to k
-    zero = np.zeros(1)
+    K = np.shape(kin.t_s)[0]
     k = np.arange(K)
-    start = np.maximum(k - window + 1, 0)
-    if name == "heading_change_deg":
-        psi = np.arctan2(vel[:, 1], vel[:, 0])
-        d = np.concatenate([[0.0], np.angle(np.exp(1j * np.diff(psi)))])
-        moving = speed >= params.moving_speed_mps
-        d[1:] *= moving[1:] & moving[:-1]
-        # the increment into sample j belongs to the window only when j - 1 is in it too: sum j in (start, k]
-        c = np.concatenate([zero, np.cumsum(d)])
-        return np.degrees(np.abs(c[k + 1] - c[start + 1]))
+    if name == "stop_duration_s":
+        t, vel = np.asarray(kin.t_s, float), np.asarray(kin.vel, float)
+        dt = np.concatenate([[0.0], np.diff(t)])
+        stopped = np.hypot(vel[:, 0], vel[:, 1]) < params.stop_speed_mps
+        out = np.zeros(K)
+        for j in range(1, K):
+            out[j] = out[j - 1] + dt[j] if (stopped[j] and stopped[j - 1]) else 0.0
+        return out
+    return window_values(name, kin, np.maximum(k - window + 1, 0), k, window, params)
+
+
+def window_values(
+    name: str,
+    kin: Kinematics,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    window: int,
+    params: FeatureParams = FeatureParams(),
+) -> np.ndarray:
+    """Feature ``name`` over the samples ``lo[i] .. hi[i]`` of ``kin`` (q,): the trailing window of
+    ``window`` samples ending at ``hi[i]``, cut at ``lo[i]`` (:func:`compute` asks every sample,
+    ``lo = max(k - window + 1, 0)``, ``hi = k``). ``kin`` may hold several tracks end to end (the live
+    ground link's batched tick): each window must lie within one of them. Not ``stop_duration_s`` (not
+    bounded by a window)."""
+    if name not in FEATURES or name == "stop_duration_s":
+        raise ValueError(f"feature={name!r}: not one of the windowed features")
+    t, xy, vel = (np.asarray(a, float) for a in (kin.t_s, kin.xy, kin.vel))
+    k, start = np.asarray(hi), np.asarray(lo)
+    zero = np.zeros(1)
     if name == "turn_back_deg":
         q = max(window // 4, 1)
         a0, a1 = xy[start], xy[np.minimum(start + q, k)]
@@ -103,35 +127,42 @@ def compute(name: str, kin: Kinematics, window: int, params: FeatureParams = Fea
         ok = (nu >= params.min_chord_m) & (nv >= params.min_chord_m)
         cosang = np.einsum("kc,kc->k", u, v) / np.where(ok, nu * nv, 1.0)
         return np.where(ok, np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0))), 0.0)
-    if name == "stop_duration_s":
-        out = np.zeros(K)
-        stopped = speed < params.stop_speed_mps
-        for j in range(1, K):
-            out[j] = out[j - 1] + dt[j] if (stopped[j] and stopped[j - 1]) else 0.0
-        return out
+    if name == "net_displacement_m":
+        return np.hypot(*(xy[k] - xy[start]).T)
+    speed = np.hypot(vel[:, 0], vel[:, 1])
+    if name == "heading_change_deg":
+        psi = np.arctan2(vel[:, 1], vel[:, 0])
+        d = np.concatenate([[0.0], np.angle(np.exp(1j * np.diff(psi)))])
+        moving = speed >= params.moving_speed_mps
+        d[1:] *= moving[1:] & moving[:-1]
+        # the increment into sample j belongs to the window only when j - 1 is in it too: sum j in (start, k]
+        c = np.concatenate([zero, np.cumsum(d)])
+        return np.degrees(np.abs(c[k + 1] - c[start + 1]))
     if name == "stopped_s":
-        s = np.where((speed < params.stop_speed_mps) & (np.arange(K) > 0), dt, 0.0)
+        dt = np.concatenate([[0.0], np.diff(t)])
+        s = np.where((speed < params.stop_speed_mps) & (np.arange(t.shape[0]) > 0), dt, 0.0)
         s[1:] *= speed[:-1] < params.stop_speed_mps
         c = np.concatenate([zero, np.cumsum(s)])
         return c[k + 1] - c[start + 1]
+    step = np.concatenate([[0.0], np.hypot(*np.diff(xy, axis=0).T)])  # distance from k-1 to k
+    if name == "u_turn_deg":
+        return _u_turn_deg(xy, speed, step, k, start, params)
     if name == "path_length_m":
         c = np.concatenate([zero, np.cumsum(step)])
         return c[k + 1] - c[start + 1]
-    if name == "net_displacement_m":
-        return np.hypot(*(xy[k] - xy[start]).T)
     if name == "closest_return_m":
         path = np.cumsum(step)
-        out = np.full(K, np.inf)
+        out = np.full(k.shape[0], np.inf)
         block = max(1, 2**20 // window)
         lags = np.arange(window)
-        for k0 in range(0, K, block):
-            kk = np.arange(k0, min(K, k0 + block))
+        for b0 in range(0, k.shape[0], block):
+            kk, ss = k[b0 : b0 + block], start[b0 : b0 + block]
             j = kk[:, None] - lags[None, :]  # (b, window): j = k, k-1, ..., k-window+1
-            valid = j >= 0
+            valid = j >= ss[:, None]
             jc = np.where(valid, j, 0)
             far = valid & (path[kk][:, None] - path[jc] >= params.return_path_m)
             d = np.hypot(xy[jc, 0] - xy[kk, 0][:, None], xy[jc, 1] - xy[kk, 1][:, None])
-            out[kk] = np.where(far, d, np.inf).min(axis=1)
+            out[b0 : b0 + block] = np.where(far, d, np.inf).min(axis=1)
         return out
     c1 = np.concatenate([zero, np.cumsum(speed)])
     c2 = np.concatenate([zero, np.cumsum(speed**2)])
@@ -141,3 +172,27 @@ def compute(name: str, kin: Kinematics, window: int, params: FeatureParams = Fea
         return mean
     var = np.maximum((c2[k + 1] - c2[start]) / n - mean**2, 0.0)
     return np.sqrt(var)
+
+
+def _u_turn_deg(xy: np.ndarray, speed: np.ndarray, step: np.ndarray, k: np.ndarray, start: np.ndarray,
+                params: FeatureParams) -> np.ndarray:
+    """``u_turn_deg`` (module docstring) of the windows ``start[i] .. k[i]`` (q,), from positions (K, 2),
+    speeds (K,) and the steps into each sample (K,)."""
+    K = xy.shape[0]
+    fast = speed >= params.moving_speed_mps  # a standstill's estimated speed (~1-2 m/s) would add jitter
+    moving = np.concatenate([[False], fast[1:] & fast[:-1]])
+    s = np.cumsum(np.where(moving, step, 0.0)) + 1e-9 * np.arange(K)  # strictly increasing path, m
+    L, D = params.min_chord_m, params.u_turn_path_m
+
+    def at(q: np.ndarray) -> np.ndarray:
+        return np.stack([np.interp(q, s, xy[:, 0]), np.interp(q, s, xy[:, 1])], axis=1)
+
+    sk = s[k]
+    b1, b0 = xy[k], at(sk - L)
+    a1, a0 = at(sk - L - D), at(sk - 2 * L - D)
+    u, v = a1 - a0, b1 - b0
+    nu, nv = np.hypot(*u.T), np.hypot(*v.T)
+    first = np.searchsorted(s, sk - 2 * L - D, side="right") - 1  # the sample at or before the earlier chord
+    ok = (nu >= 0.5 * L) & (nv >= 0.5 * L) & (first >= start)
+    cosang = np.einsum("kc,kc->k", u, v) / np.where(ok, nu * nv, 1.0)
+    return np.where(ok, np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0))), 0.0)
