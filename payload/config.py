@@ -13,8 +13,9 @@ Sections and what reads them::
     [fusion]   FusionConfig fields, enabled      payload.tracking.track_fusion
     [process]  status_interval_s, log_level, state_directory, ...
 
-Every field has a default except ``uav.id`` and ``mavlink.url``; unknown sections and fields are
-refused (a misspelt field would otherwise be silently ignored). A refusal is a :class:`ConfigError`
+Every field has a default except ``uav.id`` and ``mavlink.url``; numbers are bounded (the [tracker]
+and [fusion] ones that their dataclasses only ask to be positive by ``_UPPER``); unknown sections and
+fields are refused (a misspelt field would otherwise be silently ignored). A refusal is a :class:`ConfigError`
 (a ValueError) reading ``"<section>.<field>: <value>: <reason>"``, e.g.
 ``"uav.id: 0: must be an integer in 1..64"``.
 
@@ -109,7 +110,7 @@ def read_config_text(path: str | Path, field_name: str = "config") -> str:
         why = f"larger than {MAX_CONFIG_BYTES} bytes: not a configuration file"
         raise ConfigError(field_name, str(p), why)
     try:
-        return raw.decode("utf-8")
+        return raw.decode("utf-8").removeprefix("\ufeff")  # a byte-order mark (Windows editors) is no key
     except UnicodeDecodeError as exc:
         line = raw[: exc.start].count(b"\n") + 1
         why = f"line {line}: not UTF-8 text (byte {raw[exc.start]:#04x})"
@@ -513,6 +514,24 @@ def _build(section: str, cls: type, table: Mapping[str, Any]) -> Any:
     return cls(**table)
 
 
+# Upper bounds of the [tracker] and [fusion] numbers that their dataclasses only ask to be finite and
+# positive: far beyond any sensible value (a ground vehicle, a swarm on one radio), short of the values
+# that overflow the filter's covariances into NaN (sigma_m = 1e308) or make a time-out never end.
+_UPPER = {
+    "alpha": (100.0, "1/s, the Singer manoeuvre rate"),
+    "sigma_m": (100.0, "m/s^2"),
+    "max_position_std_m": (1.0e5, "m"),
+    "max_speed_mps": (1000.0, "m/s"),
+    "max_accel_mps2": (1000.0, "m/s^2"),
+    "init_exclusion_d2": (1.0e6, "a squared Mahalanobis distance"),
+    "max_dt_s": (86400.0, "s"),
+    "peer_timeout_s": (3600.0, "s"),
+    "forget_after_s": (86400.0, "s"),
+    "sticky_bonus": (1.0e6, "a squared Mahalanobis distance"),
+    "time_slack_s": (60.0, "s"),
+}
+
+
 def _build_foreign(section: str, cls: type, table: dict[str, Any]) -> Any:
     """Build another module's config dataclass, re-raising its ValueError as ConfigError."""
     defaults = {f.name: f.default for f in dataclasses.fields(cls)}
@@ -520,9 +539,12 @@ def _build_foreign(section: str, cls: type, table: dict[str, Any]) -> Any:
         d = defaults[key]
         # TOML has no None: keep the dataclass's own checks, but refuse a type change early
         if isinstance(d, float) and isinstance(value, int) and not isinstance(value, bool):
-            table[key] = float(value)
+            value = table[key] = float(value)
         elif d is not None and not isinstance(value, type(d)):
             raise ConfigError(f"{section}.{key}", value, f"must be of type {type(d).__name__}")
+        if key in _UPPER and isinstance(value, float) and math.isfinite(value) and value > _UPPER[key][0]:
+            hi, unit = _UPPER[key]
+            raise ConfigError(f"{section}.{key}", value, f"must be <= {hi:g} ({unit})")
     try:
         return cls(**table)
     except ValueError as exc:
