@@ -215,7 +215,15 @@ class MavlinkOut:
         return self
 
     def stop(self, timeout_s: float = 2.0) -> None:
+        """Stop the service thread, close the links; logs every link's signing refusals, if any."""
         self._remove_sink()
+        for name, st in self.link_stats().items():
+            refused = {k: v for k, v in st.items() if k.startswith("signing_") and v}
+            if refused:
+                _LOG.info("MAVLink link %s closed: %s", name,
+                          " ".join(f"{k}={v}" for k, v in sorted(refused.items())))
+        if self._thread is not None and self.security.counts():
+            _LOG.info("security: refusals so far (each told once): %s", self.security.summary())
         self._stop.set()
         with contextlib.suppress(OSError):
             self._wake_w.send(b"x")

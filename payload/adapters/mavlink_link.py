@@ -428,8 +428,14 @@ class MavlinkLink:
         self.close()
 
     def close(self) -> None:
-        """Close the connection for good (also stops telling the process's security reports)."""
+        """Close the connection for good (also stops telling the process's security reports); logs
+        the signing refusals counted, if any."""
         self._remove_sink()
+        refused = self.signing_gate.snapshot()
+        if refused and self._conn is not None:
+            _LOG.info("MAVLink link closed: %s", " ".join(f"{k}={v}" for k, v in sorted(refused.items())))
+        if self.security.counts() and self._conn is not None:
+            _LOG.info("security: refusals so far (each told once): %s", self.security.summary())
         with self._poll_lock:
             self._close_conn()
             self.state = "disconnected"
