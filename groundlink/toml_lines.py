@@ -25,21 +25,38 @@ class ConfigError(ValueError):
         self.field = field
         self.reason = reason
         where = f"{source}:{line}" if line else source
-        super().__init__(f"{where}: {field}: {reason}" if field else f"{where}: {reason}")
+        shown = field if field.isprintable() else repr(field)  # one line, whatever the key
+        super().__init__(f"{where}: {shown}: {reason}" if field else f"{where}: {reason}")
+
+
+MAX_FILE_BYTES = 1 << 20  # a profile or a library is a few kB; /dev/zero or a log given by mistake is not
 
 
 def read_toml(path: str | Path) -> tuple[dict, str, str]:
-    """Read a TOML file: (data, text, source name). Syntax errors raise :class:`ConfigError` with the line."""
+    """Read a TOML file: (data, text, source name). Every failure is a :class:`ConfigError`: unreadable
+    (the OS's reason), larger than MAX_FILE_BYTES (read no further), not UTF-8 (the line), TOML syntax
+    (tomllib's line)."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        with open(p, "rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
-        raise ConfigError(str(p), None, "", f"cannot read the file ({exc.strerror})") from exc
+        raise ConfigError(str(p), None, "", f"cannot read the file ({exc.strerror or exc})") from exc
+    except ValueError as exc:  # an embedded NUL in the path
+        raise ConfigError(repr(str(p)), None, "", f"cannot read the file ({exc})") from exc
+    if len(raw) > MAX_FILE_BYTES:
+        raise ConfigError(str(p), None, "", f"larger than {MAX_FILE_BYTES} bytes: not a file of this kind")
+    try:
+        text = raw.decode("utf-8").removeprefix("\ufeff")  # a byte-order mark (Windows editors) is no key
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise ConfigError(str(p), line, "", f"not UTF-8 text (byte {raw[exc.start]:#04x})") from None
     return parse_toml(text, str(p)), text, str(p)
 
 
 def parse_toml(text: str, source: str = "<text>") -> dict:
-    """Parse TOML text; a syntax error raises :class:`ConfigError` with tomllib's line."""
+    """Parse TOML text; a syntax error raises :class:`ConfigError` with tomllib's line (tomllib recurses:
+    nesting too deep for it is refused too)."""
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -47,6 +64,8 @@ def parse_toml(text: str, source: str = "<text>") -> dict:
         m = _AT_LINE.search(msg)
         line = int(m.group(1)) if m else None
         raise ConfigError(source, line, "", f"TOML syntax error: {_AT_LINE.sub('', msg).strip()}") from exc
+    except RecursionError:
+        raise ConfigError(source, None, "", "TOML syntax error: arrays or tables nested too deeply") from None
 
 
 def line_of(text: str, table: str = "", index: int | None = None, key: str | None = None) -> int | None:

@@ -34,6 +34,7 @@ from groundlink.toml_lines import ConfigError, line_of, parse_toml, read_toml
 
 LIBRARY_DIR = Path(__file__).parent
 LEVELS = ("suspicious", "worrying")
+MAX_WINDOW = 100_000  # samples a rule may look back over (~14 h at 2 Hz); features allocate per window
 KINDS = ("count", "runs", "approx", "feature")
 _EXTRA = {
     "count": {"min", "max", "collapse"},
@@ -151,8 +152,8 @@ def _features(raw, text, fail) -> FeatureParams:
         where = line_of(text, "features", key=key)
         if key not in allowed:
             fail(where, f"features.{key}", f"unknown key (expected one of {', '.join(allowed)})")
-        if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0:
-            fail(where, f"features.{key}", f"{value!r} must be a number >= 0")
+        if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value < float("inf"):
+            fail(where, f"features.{key}", f"{value!r} must be a finite number >= 0")
         values[key] = float(value)
     return FeatureParams(**values)
 
@@ -176,6 +177,9 @@ def _costs(raw, text, fail) -> dict[str, SymbolCosts]:
             fail(line_of(text, sec, key="classes"), f"{sec}.classes",
                  'must be a table of strings, e.g. { forward = "3456" }')
         subs = {}
+        if not isinstance(table.get("substitute", []), list):
+            fail(line_of(text, sec, key="substitute"), f"{sec}.substitute",
+                 f"{table['substitute']!r} must be a list of [class, class, cost]")
         for entry in table.get("substitute", []):
             ok = (isinstance(entry, list) and len(entry) == 3 and all(isinstance(e, str) for e in entry[:2])
                   and isinstance(entry[2], int | float) and not isinstance(entry[2], bool))
@@ -186,6 +190,13 @@ def _costs(raw, text, fail) -> dict[str, SymbolCosts]:
         indel = table.get("indel", {})
         if not isinstance(indel, dict):
             fail(line_of(text, sec, key="indel"), f"{sec}.indel", "must be a table { class = cost }")
+        for key in ("default_substitute", "default_indel"):
+            v = table.get(key, 1.0)
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                fail(line_of(text, sec, key=key), f"{sec}.{key}", f"{v!r} must be a number")
+        for c, v in indel.items():
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                fail(line_of(text, sec, key="indel"), f"{sec}.indel.{c}", f"{v!r} must be a number")
         known = set(classes) | set(ALPHABET)
         for a, b in subs:
             for c in (a, b):
@@ -226,6 +237,8 @@ def _rule(i: int, raw, text: str, costs: dict, fail) -> Rule:
     window = raw.get("window", 30)
     if isinstance(window, bool) or not isinstance(window, int) or window < 1:
         fail(where, f"{tag}.window", f"{window!r} must be an integer >= 1 (samples)")
+    if window > MAX_WINDOW:
+        fail(where, f"{tag}.window", f"{window!r} must be <= {MAX_WINDOW} (samples)")
     desc = raw.get("description", "")
     if not isinstance(desc, str):
         fail(where, f"{tag}.description", "must be a string")
@@ -252,7 +265,7 @@ def _condition(raw, tag: str, where, window: int, costs: dict, fail) -> Conditio
         if key not in raw:
             return None
         v = raw[key]
-        if isinstance(v, bool) or not isinstance(v, int if integer else int | float):
+        if isinstance(v, bool) or not isinstance(v, int if integer else int | float) or v != v:
             fail(where, f"{tag}.{key}", f"{v!r} must be {'an integer' if integer else 'a number'}")
         if lo is not None and v < lo:
             fail(where, f"{tag}.{key}", f"{v!r} must be >= {lo}")
@@ -299,6 +312,8 @@ def _condition(raw, tag: str, where, window: int, costs: dict, fail) -> Conditio
     if dmax is None:
         fail(where, f"{tag}.max_distance", "missing: the largest edit distance that matches")
     cname = raw.get("costs", "")
+    if not isinstance(cname, str):
+        fail(where, f"{tag}.costs", f"{cname!r} must be the name of a [costs.NAME] table")
     if cname and cname not in costs:
         have = ", ".join(costs) or "none"
         fail(where, f"{tag}.costs", f"{cname!r} is not a [costs.NAME] table of this library (have: {have})")
