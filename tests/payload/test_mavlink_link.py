@@ -116,23 +116,48 @@ def angle_between(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
     return 2.0 * np.arctan2(np.linalg.norm(d[..., 1:], axis=-1), np.abs(d[..., 0]))
 
 
+def _stream_times(buf: PoseBuffer) -> list[np.ndarray]:
+    """A copy of the sample times (detection clock) of each stream a lookup needs (the buffer's own
+    rings, read under its lock: the link's thread may be appending)."""
+    names = ["position"] + ["attitude"] * buf.needs_attitude + ["gimbal"] * buf.needs_gimbal
+    with buf._lock:  # noqa: SLF001 -- the test's oracle of the buffer's contents
+        return [buf._rings[name].times().copy() for name in names]  # noqa: SLF001
+
+
+def _far_from_samples(times: list[np.ndarray], t: np.ndarray, max_gap_s: float) -> np.ndarray:
+    """(n,) whether some stream has no sample within ``max_gap_s`` of ``t`` on one side (a gap)."""
+    far = np.zeros(t.size, dtype=bool)
+    for ts in times:
+        i = np.searchsorted(ts, t)
+        before = np.where(i > 0, t - ts[np.maximum(i - 1, 0)], np.inf)
+        after = np.where(i < ts.size, ts[np.minimum(i, ts.size - 1)] - t, np.inf)
+        far |= (before > max_gap_s) | (after > max_gap_s)
+    return far
+
+
 def check_against_truth(
     link: MavlinkLink, v: Vehicle, rng: np.random.Generator, n: int = 200, pos_tol_m: float = 0.1
 ) -> None:
-    """Look the pose up at random sim times inside the buffered span and compare with the flight truth."""
-    t_hi = min(link.pose_buffer.newest_s().values()) - v.clock.unix_at_boot_s - 0.05
-    t_lo = max(max(link.pose_buffer.oldest_s().values()) - v.clock.unix_at_boot_s + 0.05, t_hi - 2.0)
+    """Look the pose up at random sim times inside the buffered span and compare with the flight truth.
+
+    On a loaded machine the emulator, a thread of this process running at ``SPEEDUP`` times the wall
+    clock, may stall and skip due samples (its schedule restarts rather than bursting); a TIMESYNC
+    mapping also moves with the round trips. A time with no sample near enough on one side is then
+    refused as a gap, rightly. How much of the span has gaps depends on the machine's load, not on the
+    link: the share of good lookups was asserted (>= 75 % of the last 2 s) and failed about one run in
+    20 under load. So: each refusal is checked against the samples the buffer holds (a real gap), and
+    each pose accepted against the truth."""
+    buf = link.pose_buffer
+    times = _stream_times(buf)
+    t_hi = min(ts[-1] for ts in times) - v.clock.unix_at_boot_s - 0.05
+    t_lo = max(ts[0] for ts in times) - v.clock.unix_at_boot_s + 0.05
     assert t_hi - t_lo > 1.0
     t_sim = rng.uniform(t_lo, t_hi, n)
-    out = link.pose_buffer.lookup(sim_unix(v, t_sim))
-    # On a loaded machine the emulator may skip a due sample (its schedule restarts rather than
-    # bursting), and a TIMESYNC mapping moves with the round trips (at the sim speed-up, a busy CPU's
-    # tens of wall milliseconds are a tenth of a sim second): a time whose neighbours are then too far
-    # apart is refused as a gap, rightly. How much of the span has gaps depends on the machine's load,
-    # not on the link (it was asserted as >= 75 % here, and failed about 1 run in 20 under load): what
-    # is checked is that refusals are only gaps and that every pose accepted is the truth.
+    out = buf.lookup(sim_unix(v, t_sim))
     assert all(r == "" or r.endswith("_gap") for r in out.reasons), set(out.reasons)
-    assert out.ok.sum() >= 20, set(out.reasons)
+    far = _far_from_samples(times, sim_unix(v, t_sim), buf.max_gap_s)
+    assert not (far & out.ok).any() and far[~out.ok].all(), "a lookup refused or taken against the samples"
+    assert out.ok.any(), "no pose at all in the buffered span"
     t_sim, n = t_sim[out.ok], int(out.ok.sum())
     out = link.pose_buffer.lookup(sim_unix(v, t_sim))
     truths = [v.truth(float(t)) for t in t_sim]
