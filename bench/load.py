@@ -123,6 +123,7 @@ class Counters:
     """The newest status fields of each child, and what the console and the emulator said."""
 
     status: dict[str, dict[str, str]] = field(default_factory=dict)
+    running: dict[str, dict[str, str]] = field(default_factory=dict)  # the last status before stopping
     final: dict[str, dict[str, str]] = field(default_factory=dict)
     console_alerts: int = 0
     sitl_stats: dict | None = None
@@ -135,6 +136,8 @@ class Counters:
                 self.status[name] = st
                 if "stopped:" in line:
                     self.final[name] = st
+                else:
+                    self.running[name] = st
             elif name == "console" and re.search(r"level=\S+ track=\S+ behaviour=\S+", line):
                 self.console_alerts += 1
             elif name == "sitl" and line.startswith("STOPPED "):
@@ -145,6 +148,20 @@ class Counters:
             st = (self.final if final and name in self.final else self.status).get(name, {})
         v = st.get(key, "0")
         return _summary_total(v) if summary else _int_prefix(v)
+
+    def bus(self, name: str, key: str) -> int:
+        """A Zenoh counter (``zenoh_dropped``, ``zenoh_queued``) from the last status line while running
+        (the final ``stopped:`` line is written after the bus has closed, when they read 0)."""
+        with self.lock:
+            st = self.running.get(name, {})
+        return _int_prefix(st.get(key, "0"))
+
+    def reasons(self, name: str, key: str) -> dict[str, int]:
+        """The ``reason=n`` summary ``key`` of the final status line, as a dict."""
+        with self.lock:
+            st = (self.final if name in self.final else self.status).get(name, {})
+        v = st.get(key, "0").split("[", 1)[-1].rstrip("]")
+        return {k: int(n) for k, _, n in (p.partition("=") for p in v.split(",")) if n.isdigit()}
 
     def t_last(self, name: str) -> float | None:
         with self.lock:
@@ -403,6 +420,11 @@ def run(args: argparse.Namespace, work: Path) -> dict:
         children.close()
         if listener is not None:
             listener.close()
+        if args.keep:
+            keep = Path(args.keep)
+            keep.mkdir(parents=True, exist_ok=True)
+            for c in children.children:
+                (keep / f"{c.name}.log").write_text("\n".join(c.lines) + "\n")
     return summarise(args, counters, listener, warm, end, payloads, warm_stale, gl_behind, gl_lag_s,
                      drain_wall)
 
@@ -426,7 +448,7 @@ def summarise(args, counters: Counters, listener: Listener, warm: Sample, end: S
         det_lost += max(pub - got - refused, 0)
         det_refused += refused
         peer_refused += c.get(p, "peer_refused", summary=True)
-        p_overflow += c.get(p, "zenoh_dropped")
+        p_overflow += c.bus(p, "zenoh_dropped")
         p_errors += c.get(p, "errors", summary=True)
         stale_after += max(c.get(p, "stale_pose") - warm_stale.get(p, 0), 0)
         expected_peer = total_local - c.get(p, "published_local")
@@ -441,11 +463,12 @@ def summarise(args, counters: Counters, listener: Listener, warm: Sample, end: S
     drop["peer_local_batches_refused"] = peer_refused
     fused_pub = sum(c.get(p, "published_fused") for p in payloads)
     gl_in, gl_ref = c.get("groundlink", "batches_in"), c.get("groundlink", "refused", summary=True)
-    gl_over, gl_q = c.get("groundlink", "zenoh_dropped"), c.get("groundlink", "zenoh_queued")
+    gl_over, gl_q = c.bus("groundlink", "zenoh_dropped"), c.bus("groundlink", "zenoh_queued")
+    # published, not taken in, not refused, not counted as overflow, not queued: lost on the way (or in
+    # flight when the ground link stopped: at most a status interval's worth)
     drop["fused_batches_not_received_by_groundlink"] = max(fused_pub - gl_in - gl_ref - gl_over - gl_q, 0)
     drop["groundlink_refused"] = gl_ref
     drop["groundlink_zenoh_overflow"] = gl_over
-    drop["groundlink_queued_at_stop"] = gl_q
     drop["groundlink_errors"] = c.get("groundlink", "errors", summary=True)
     gl_alerts = c.get("groundlink", "alerts")
     drop["alerts_not_heard_at_console"] = max(gl_alerts - c.console_alerts, 0)
@@ -480,6 +503,11 @@ def summarise(args, counters: Counters, listener: Listener, warm: Sample, end: S
         "tracks_fused": c.get(payloads[0], "tracks_fused"),
         "tracks_local": c.get(payloads[0], "tracks_local"),
         "groundlink_behind_at_end_batches": gl_behind,
+        "groundlink_backlog_at_stop_batches": gl_q,
+        "fused_batches_published": fused_pub,
+        "groundlink_batches_processed": gl_in,
+        "reasons": {p: {k: c.reasons(p, k) for k in ("refused", "stale_pose", "peer_refused", "errors")}
+                    for p in payloads},
         "groundlink_lag_at_end_sim_s": None if not math.isfinite(gl_lag_s) else round(gl_lag_s, 1),
         "groundlink_drain_wall_s": None if drain_wall is None else round(drain_wall, 1),
         "payload_loop_max_ms": max(c.get(p, "loop_max_ms", final=False) for p in payloads),
@@ -508,7 +536,9 @@ def _table(r: dict) -> None:
           f"{r['p50_waited_msg_s']} message s for newer scans; p99 {r['p99_after_newest_detection_ms']} ms "
           "from the newest scan to the alert)")
     print(f"ground link at the emulator's end: {r['groundlink_behind_at_end_batches']} batches behind, "
-          f"{r['groundlink_lag_at_end_sim_s']} sim s; drained in {r['groundlink_drain_wall_s']} wall s")
+          f"{r['groundlink_lag_at_end_sim_s']} sim s; drained in {r['groundlink_drain_wall_s']} wall s; "
+          f"processed {r['groundlink_batches_processed']} of {r['fused_batches_published']} fused batches, "
+          f"{r['groundlink_backlog_at_stop_batches']} still queued when stopped (not counted as dropped)")
     print(f"dropped {r['dropped']}: " + ", ".join(f"{k}={v}" for k, v in r["dropped_by"].items()))
 
 
@@ -525,6 +555,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0, help="traffic and sensor seed (default 0)")
     ap.add_argument("--progress-s", type=float, default=10.0, metavar="S", help="progress every S wall s")
     ap.add_argument("--ready-timeout", type=float, default=90.0, metavar="S", help="wall s to READY (90)")
+    ap.add_argument("--keep", metavar="DIR", help="write each process's output lines to DIR/NAME.log")
     ap.add_argument("--quick", action="store_true",
                     help="a tiny run for tests: 30 vehicles, 1 sim minute at x4, 20 s warm-up "
                          "(explicit flags still win)")

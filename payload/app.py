@@ -44,6 +44,7 @@ from typing import Protocol
 import numpy as np
 
 from payload import keys, wire
+from payload.adapters import heap
 from payload.adapters.boot_counter import next_boot
 from payload.adapters.mavlink_link import MavlinkLink, MavlinkLinkConfig
 from payload.adapters.sd_notify import Notifier
@@ -231,6 +232,7 @@ class PayloadApp:
 
     def _start(self) -> None:
         cfg = self.config
+        heap.fix_mmap_threshold()  # big buffers go back to the system when freed (payload.adapters.heap)
         self.boot, note = next_boot(cfg.state_path)
         self.log.info("track ids: uav %d, %s", self.uav_id, note)
         self.tracker = Tracker(cfg.tracker, TrackIdAllocator(self.uav_id, self.boot))
@@ -287,6 +289,7 @@ class PayloadApp:
                 self.notifier.status(line[:200])
                 next_status = now + cfg.process.status_interval_s
                 self._loop_max_s = 0.0
+                heap.trim()
 
     def step(self) -> None:
         """One pass: poll the link, take liveliness, peer tracks and detections, process due scans."""
