@@ -32,10 +32,11 @@ sigma = mean |e| / sqrt(2 / pi) ~ 3.9 m), since a CSV of track estimates is most
 
 Path (b) (:func:`smooth_estimates`): the fused tracks already are Kalman/CI estimates; they are smoothed
 directly (RTS, or fixed-lag with ``lag``), F and Q from each step's own interval. :class:`LiveTrack`,
-:func:`live_step` and :func:`live_flush` run the chain incrementally for the live ground link at a cost
-per estimate independent of the track's age: fixed-lag smoothing, each sample's mode decided once and
-kept, each rule over its own window (:func:`required_history_samples`; the "live" section below); the
-results equal the offline chain on the fixed-lag smoothed track (``smooth_estimates(..., lag=S)``).
+:func:`live_steps` and :func:`live_flushes` run the chain incrementally for the live ground link at a cost
+per estimate independent of the track's age, batched across the tracks of a fused batch (:func:`live_step`,
+:func:`live_flush`: one track): fixed-lag smoothing, each sample's mode decided once and kept, each rule
+over its own window (:func:`required_history_samples`; the "live" section below); the results equal the
+offline chain on the fixed-lag smoothed track (``smooth_estimates(..., lag=S)``).
 
 Alerts (:func:`extract_alerts`): recognise() lists a behaviour at every sample where its rule holds; an
 alert is raised where a (track, behaviour) first appears, again only after it has been absent for more
@@ -512,6 +513,23 @@ def track_alerts(
 #   that evaluate() computes at every sample of a window at a cost of (window) each (closest_return_m,
 #   collapsed counts) are computed at the decided samples only, by the same definitions.
 #
+# Batched (:func:`live_steps`, what the ground link runs; 1,000 tracks at 2 Hz): the tracks of one fused
+# batch take their estimate together, and those due to decide (every ``every_samples`` estimates; tracks
+# that started at different times are due at different batches) are decided in one run
+# (:func:`_live_runs`): one fixed-lag smoothing over (n, r, 6) for the tracks holding r raw estimates;
+# one groundlink.maths.modes.classify_many over the tracks of one classifier span length (each row alone:
+# groundlink.maths.lateral on the rows laid end to end, each about its own mean position); the rules at
+# the decided samples only (:func:`_rules_raised`): a rule whose mode-string conditions cannot hold
+# anywhere in a track's decided windows is skipped for that track (:func:`_may_hold`, exact), its
+# features are computed at the remaining samples of all tracks at once (groundlink.behaviours.features.
+# window_values over their windows laid end to end; stop_duration_s is the carried duration), the costly
+# closest_return_m last and only where the others hold, its mode-string conditions last, on each sample's
+# own window (groundlink.behaviours.evaluate.window_condition). Results equal the per-track chain's
+# (tests/groundlink/test_batched_chain.py keeps it as the reference): the same decided samples, modes and
+# alerts; evidence to float rounding (window sums over other tracks' samples too, limit (1) below). A run
+# refused (ValueError: say a singular covariance) is run again track by track, refusing only the track at
+# fault.
+#
 # Exactness (tests/groundlink/test_chain.py compares with the offline chain on long tracks, both
 # profiles): the live modes, behaviours and alerts equal recognise() of the whole fixed-lag smoothed
 # track at every sample, with three documented limits: (1) sums over a window (path length, heading
@@ -563,7 +581,7 @@ def required_history_samples(profile: Profile, library: Library) -> int:
 
 @dataclass(frozen=True)
 class LiveConfig:
-    """Settings of the incremental chain (:func:`live_step`; the section comment above).
+    """Settings of the incremental chain (:func:`live_steps`; the section comment above).
 
     ``every_samples``: the chain decides after this many new estimates (smoothing, modes and rules of the
     samples decided then, a cost independent of the track's age); ``smoother_lag_samples``: the fixed lag
@@ -628,7 +646,7 @@ class Decided:
 
 @dataclass(frozen=True)
 class LiveTrack:
-    """One track's incremental state (read-only; :func:`live_step` returns a new one).
+    """One track's incremental state (read-only; :func:`live_step` / :func:`live_steps` return a new one).
 
     Attributes:
         track_id: the track's id.
