@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import time
 from pathlib import Path
 
@@ -105,7 +106,10 @@ def _mask(batches) -> int:
     return int(np.bitwise_or.reduce(np.concatenate([b.contributors for b in batches]), initial=0))
 
 
-def test_payload_killed_and_restarted_keeps_ids_unique_and_fuses_again(procs, tmp_path):
+def _kill_and_restart(procs, tmp_path, victim: int, storm: bool) -> list[tuple[str, bool]]:
+    """The run of the module doc with payload ``victim`` killed (and, with ``storm``, the storm);
+    returns the checks (what, passed), printing them and the figures."""
+    v, s = victim, 3 - victim  # the victim and the survivor (uav ids)
     restart_s = _restart_delay_s()
     swarm = f"rst{os.getpid() % 100000}"
     udp_base = free_udp_base(2)
@@ -142,27 +146,27 @@ def test_payload_killed_and_restarted_keeps_ids_unique_and_fuses_again(procs, tm
             return b[-1].t_s - offset if b else -1.0
 
         recorder.wait_for(
-            lambda r: fused_t(1) >= KILL_AT_S and fused_t(2) >= KILL_AT_S - 5.0
-            and _mask(r.batches[(1, "fused")][-10:]) == 0b11,
+            lambda r: fused_t(s) >= KILL_AT_S and fused_t(v) >= KILL_AT_S - 5.0
+            and _mask(r.batches[(s, "fused")][-10:]) == 0b11,
             60.0, "both UAVs fusing up to the kill time",
         )
-        # --- kill -9 payload 2; systemd starts it again RestartSec later, same config and state
-        mark1 = payloads[0].mark()
-        payloads[1].kill()
-        assert payloads[1].popen.returncode == -9
-        t_kill = fused_t(1)
-        payloads[0].wait_line(r"peer uav 2 left", 20.0, since=mark1)
+        # --- kill -9 the victim; systemd starts it again RestartSec later, same config and state
+        mark1 = payloads[s - 1].mark()
+        payloads[v - 1].kill()
+        assert payloads[v - 1].popen.returncode == -9
+        t_kill = fused_t(s)
+        payloads[s - 1].wait_line(rf"peer uav {v} left", 20.0, since=mark1)
         time.sleep(restart_s)  # systemd's RestartSec= (the restart policy, not a readiness wait)
         before = _snapshot(recorder)
-        p2 = procs.start("payload2-restart1", cmds[1])
-        p2.wait_line(r"track ids: uav 2, boot 1 \(", READY_TIMEOUT_S)
-        p2.wait_line(r"READY uav=2", READY_TIMEOUT_S)
+        pv = procs.start(f"payload{v}-restart1", cmds[v - 1])
+        pv.wait_line(rf"track ids: uav {v}, boot 1 \(", READY_TIMEOUT_S)
+        pv.wait_line(rf"READY uav={v}", READY_TIMEOUT_S)
         recorder.pump()
-        t_ready = fused_t(1)
-        assert _boot_file(states[1]) == 1 and _boot_file(states[0]) == 0
+        t_ready = fused_t(s)
+        assert _boot_file(states[v - 1]) == 1 and _boot_file(states[s - 1]) == 0
         # both UAVs fuse again: each one's fused tracks carry both UAVs' contributions
         recorder.wait_for(
-            lambda r: fused_t(1) >= t_ready + AGREE_WITHIN_S + AGREE_FOR_S
+            lambda r: fused_t(s) >= t_ready + AGREE_WITHIN_S + AGREE_FOR_S
             and all(_mask(_since(r, before, (u, "fused"))[-10:]) == 0b11 for u in (1, 2)),
             90.0, "both UAVs fusing each other's tracks again after the restart",
         )
@@ -170,50 +174,54 @@ def test_payload_killed_and_restarted_keeps_ids_unique_and_fuses_again(procs, tm
 
         # --- a restart storm: killed right after READY, started again at once, twice
         storm_marks = []
-        for boot in (2, 3):
-            p2.kill()
+        for boot in (2, 3) if storm else ():
+            pv.kill()
             storm_marks.append(_snapshot(recorder))
-            p2 = procs.start(f"payload2-restart{boot}", cmds[1])
-            p2.wait_line(rf"track ids: uav 2, boot {boot} \(", READY_TIMEOUT_S)
-            p2.wait_line(r"READY uav=2", READY_TIMEOUT_S)
-        assert _boot_file(states[1]) == 3
-        recorder.wait_for(
-            lambda r: sum(len(b) for b in _since(r, storm_marks[-1], (2, "local"))) >= 20
-            and _mask(_since(r, storm_marks[-1], (1, "fused"))[-10:]) == 0b11,
-            60.0, "payload 2 tracking and fused with again after the storm",
-        )
+            pv = procs.start(f"payload{v}-restart{boot}", cmds[v - 1])
+            pv.wait_line(rf"track ids: uav {v}, boot {boot} \(", READY_TIMEOUT_S)
+            pv.wait_line(rf"READY uav={v}", READY_TIMEOUT_S)
+        if storm:
+            assert _boot_file(states[v - 1]) == 3
+            recorder.wait_for(
+                lambda r: sum(len(b) for b in _since(r, storm_marks[-1], (v, "local"))) >= 20
+                and _mask(_since(r, storm_marks[-1], (s, "fused"))[-10:]) == 0b11,
+                60.0, f"payload {v} tracking and fused with again after the storm",
+            )
         recorder.pump()
     finally:
         recorder.close()
-    for p in (payloads[0], p2):
+    for p in (payloads[s - 1], pv):
         assert p.stop() == 0, p.tail()
     sitl.stop()
 
     checks: list[tuple[str, bool]] = []
     # --- ids: the restarted process's local ids carry its boot and were never seen before
-    for boot, mark_at, mark_end in ((1, before, storm_marks[0]), (3, storm_marks[-1], None)):
+    epochs = [(1, before, storm_marks[0] if storm else None)]
+    epochs += [(3, storm_marks[-1], None)] if storm else []
+    for boot, mark_at, mark_end in epochs:
         seen = set().union(*(_ids(recorder.batches[k][: mark_at.get(k, 0)]) for k in recorder.batches))
-        local = _since(recorder, mark_at, (2, "local"))
+        local = _since(recorder, mark_at, (v, "local"))
         if mark_end is not None:
-            local = local[: mark_end[(2, "local")] - mark_at.get((2, "local"), 0)]
+            local = local[: mark_end[(v, "local")] - mark_at.get((v, "local"), 0)]
         new = _ids(local)
         uav, boots, _ = split_track_id(np.array(sorted(new), np.uint64))
         checks.append((f"boot {boot}: {len(new)} new local ids", len(new) >= 5))
-        checks.append((f"boot {boot}: local ids of uav 2 boot {set(boots.tolist())}",
-                       set(uav.tolist()) == {2} and set(boots.tolist()) == {boot}))
+        checks.append((f"boot {boot}: local ids of uav {set(uav.tolist())} boot {set(boots.tolist())}",
+                       set(uav.tolist()) == {v} and set(boots.tolist()) == {boot}))
         clash = sorted(new & seen)
         checks.append((f"boot {boot}: local ids already seen before the start {clash[:5]}", not clash))
-        own_fused = {i for i in _ids(_since(recorder, mark_at, (2, "fused"))) if i >> 48 == 2}
-        checks.append((f"boot {boot}: uav 2's own fused ids seen before {sorted(own_fused & seen)[:5]}",
+        own_fused = {i for i in _ids(_since(recorder, mark_at, (v, "fused"))) if i >> 48 == v}
+        checks.append((f"boot {boot}: uav {v}'s own fused ids seen before {sorted(own_fused & seen)[:5]}",
                        not own_fused & seen))
         lines.append(f"boot {boot}: {len(new)} local ids, none of the {len(seen)} ids seen before")
 
-    # --- the survivor kept its vehicles while payload 2 was down
-    f1 = recorder.batches[(1, "fused")]
-    pre = score_batches(f1, traffic, offset, SETTLE_S, t_kill)
-    outage = score_batches(f1[: before[(1, "fused")]], traffic, offset, t_kill + 3.0, t_ready)
-    out_batches = [b for b in f1[: before[(1, "fused")]] if b.t_s - offset > t_kill + 3.0]
-    checks.append((f"outage: payload 1 fused alone {bin(_mask(out_batches))}", _mask(out_batches) == 0b01))
+    # --- the survivor kept its vehicles while the victim was down
+    fs = recorder.batches[(s, "fused")]
+    pre = score_batches(fs, traffic, offset, SETTLE_S, t_kill)
+    outage = score_batches(fs[: before[(s, "fused")]], traffic, offset, t_kill + 3.0, t_ready)
+    out_batches = [b for b in fs[: before[(s, "fused")]] if b.t_s - offset > t_kill + 3.0]
+    alone = 1 << (s - 1)
+    checks.append((f"outage: payload {s} fused alone {bin(_mask(out_batches))}", _mask(out_batches) == alone))
     d_pre, d_out = pre.dominant_ids(), outage.dominant_ids()
     kept = [v for v in d_out if v in d_pre and d_out[v] == d_pre[v]]
     checks.append((f"outage: vehicles keeping their fused id {len(kept)}/{len(d_out)}",
@@ -246,5 +254,135 @@ def test_payload_killed_and_restarted_keeps_ids_unique_and_fuses_again(procs, tm
         f"{len(d_after[0])}, keeping their pre-kill id {len(same_as_pre)}/{len(in_both)}"
     )
     print("\n".join(lines + [f"{what}: {ok}" for what, ok in checks]))
+    return checks
+
+
+def test_payload_killed_restarted_and_stormed_keeps_ids_unique_and_fuses_again(procs, tmp_path):
+    checks = _kill_and_restart(procs, tmp_path, victim=2, storm=True)
     failed = [what for what, ok in checks if not ok]
     assert not failed, failed
+
+
+@pytest.mark.long
+@pytest.mark.xfail(strict=True, reason=(
+    "payload.tracking.track_fusion failure mode (a), lasting: after the UAV whose ids named the vehicles "
+    "(uav 1, the smaller ids) restarts, the survivor keeps the inherited pre-kill ids (uav 1 boot 0) and "
+    "the restarted UAV, with no label memory, names every cluster after uav 2's tracks: every vehicle has "
+    "two fused ids in the swarm for as long as it is tracked (measured 0/8 vehicles agreeing)"))
+def test_payload_that_named_the_vehicles_killed_and_restarted(procs, tmp_path):
+    """As the storm test, the other UAV killed: the one whose local ids are the vehicles' fused ids."""
+    checks = _kill_and_restart(procs, tmp_path, victim=1, storm=False)
+    failed = [what for what, ok in checks if not ok]
+    assert not failed, failed
+
+
+# --------------------------------------------------------------------------- the state directory lost
+# What must hold whatever happens to the state directory: a start either is refused (an error that
+# says why) or gets a boot number no earlier start of that UAV had, so that its ids cannot collide
+# (payload.tracking.ids). Each case below is a sequence of starts through the counter the process
+# calls first thing (payload.app: ``next_boot(config.state_path)``).
+
+def _boots(steps) -> list[int | None]:
+    """Run ``steps`` (callables returning next_boot's result); None where a start was refused."""
+    out: list[int | None] = []
+    for step in steps:
+        try:
+            boot, note = step()
+        except (OSError, ValueError, RuntimeError) as exc:  # refused: it must say why
+            assert str(exc), step
+            out.append(None)
+            continue
+        assert isinstance(note, str) and note
+        out.append(boot)
+    return out
+
+
+def _distinct(boots: list[int | None]) -> bool:
+    got = [b for b in boots if b is not None]
+    return len(got) == len(set(got))
+
+
+def test_boot_counter_one_number_per_start_in_its_state_directory(tmp_path):
+    state = tmp_path / "state"
+    boots = _boots([lambda: boot_counter.next_boot(state)] * 5)
+    assert boots == [0, 1, 2, 3, 4] and _boot_file(state) == 4
+    assert sorted(p.name for p in state.iterdir()) == ["boot"]  # no temporary file left behind
+
+
+def _lost(tmp_path, monkeypatch):
+    state = tmp_path / "state"
+
+    def wiped():
+        shutil.rmtree(state)  # the state directory lost between two starts
+        return boot_counter.next_boot(state)
+
+    return [lambda: boot_counter.next_boot(state)] * 2 + [wiped]
+
+
+def _corrupt(tmp_path, monkeypatch):
+    state = tmp_path / "state"
+
+    def torn():
+        (state / boot_counter.FILE_NAME).write_text("")  # an empty or foreign file where the counter was
+        return boot_counter.next_boot(state)
+
+    return [lambda: boot_counter.next_boot(state)] * 2 + [torn]
+
+
+def _unwritable_same_second(tmp_path, monkeypatch):
+    blocker = tmp_path / "not-a-directory"
+    blocker.write_text("")
+    monkeypatch.setattr(boot_counter.time, "time", lambda: 1_797_130_000.25)
+    return [lambda: boot_counter.next_boot(blocker / "state")] * 2  # killed and restarted within 1 s
+
+
+def _unwritable_after_file(tmp_path, monkeypatch):
+    state = tmp_path / "state"
+    blocker = tmp_path / "not-a-directory"
+    blocker.write_text("")
+
+    def clock_fallback():  # the directory unusable now; the wall clock's seconds modulo 2**16 land on 2
+        monkeypatch.setattr(boot_counter.time, "time", lambda: 65536.0 * 27_421 + 2.5)
+        return boot_counter.next_boot(blocker / "state")
+
+    return [lambda: boot_counter.next_boot(state)] * 4 + [clock_fallback]
+
+
+@pytest.mark.parametrize("case", [
+    pytest.param(_lost, id="lost", marks=pytest.mark.xfail(strict=True, reason=(
+        "boot_counter.next_boot: a missing state directory (wiped, re-imaged, a tmpfs) is created and "
+        "the count starts again at boot 0: the ids of the first run come back, silently"))),
+    pytest.param(_corrupt, id="corrupt", marks=pytest.mark.xfail(strict=True, reason=(
+        "boot_counter.next_boot: a boot file that is not a number is read as 'no previous start': boot 0 "
+        "again, silently"))),
+    pytest.param(_unwritable_same_second, id="unwritable-same-second", marks=pytest.mark.xfail(
+        strict=True, reason=(
+            "boot_counter.next_boot: the wall-clock fallback (seconds mod 2**16) gives two starts within "
+            "one second the same boot (documented; a kill -9 and a manual restart, or RestartSec < 1)"))),
+    pytest.param(_unwritable_after_file, id="unwritable-after-counter", marks=pytest.mark.xfail(
+        strict=True, reason=(
+            "boot_counter.next_boot: the wall-clock fallback can land on a boot the file counter "
+            "already handed out (p = boots used / 65536 per fallback start)"))),
+])
+def test_boot_counter_fallbacks_never_reuse_a_boot(tmp_path, monkeypatch, case):
+    boots = _boots(case(tmp_path, monkeypatch))
+    assert _distinct(boots), boots
+
+
+def test_payload_with_an_unusable_state_directory_refuses_or_says_how_it_numbers(procs, tmp_path):
+    """The real process: a state directory it cannot create (under a regular file). Either it refuses
+    to start naming the directory, or it starts and its log says where its boot number came from."""
+    blocker = tmp_path / "not-a-directory"
+    blocker.write_text("")
+    cfg = payload_config(tmp_path / "p.toml", 1, f"sd{os.getpid() % 100000}",
+                         f"udpin:127.0.0.1:{free_udp_base(1)}", [loopback(free_tcp_port())], [],
+                         blocker / "state")
+    p = procs.start("payload", payload_cmd(cfg))
+    m = p.wait_line(r"track ids: uav 1, (.*)$|start-up failed: (.*)$", READY_TIMEOUT_S)
+    if m.group(2) is not None:
+        assert "state" in m.group(2), m.string
+        assert p.wait(20.0) != 0
+        return
+    assert str(blocker / "state") in m.group(1) and "wall clock" in m.group(1), m.string
+    p.wait_line(r"READY uav=1", READY_TIMEOUT_S)
+    assert p.stop() == 0, p.tail()
