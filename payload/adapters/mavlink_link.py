@@ -43,7 +43,8 @@ The adapter between the autopilot and the pose buffer (DESIGN.md "MAVLink identi
   link (``link_lost``); TCP and serial are closed and opened again every ``reconnect_interval_s``,
   UDP keeps its socket and resumes when heartbeats return.
 
-Run :meth:`MavlinkLink.poll` from the process loop (never blocks beyond a TCP connect), or
+Run :meth:`MavlinkLink.poll` from the process loop (never blocks beyond a TCP connect, itself at most
+1 s or ``heartbeat_timeout_s``), or
 :meth:`MavlinkLink.start` a thread that polls. :meth:`MavlinkLink.send_statustext` may be called
 from any thread; every frame is sent from the polling thread.
 """
@@ -55,6 +56,7 @@ import logging
 import math
 import re
 import select
+import socket
 import threading
 import time
 from collections import Counter, deque
@@ -152,6 +154,23 @@ def parse_url(url: str) -> tuple[str, str, int | None]:
     )
 
 
+class _BoundedTcp(mavutil.mavtcp):
+    """pymavlink's TCP client with a bounded connect: ``mavtcp`` connects with a blocking socket and
+    no time-out, so a connect whose SYN goes unanswered (a listener whose accept queue is full, a peer
+    gone from the network) holds the calling thread for the kernel's SYN retries (about 2 minutes on
+    Linux), and the payload's whole loop with it."""
+
+    def __init__(self, address: str, connect_timeout_s: float, **kw) -> None:
+        self.connect_timeout_s = float(connect_timeout_s)
+        super().__init__(address, retries=1, **kw)
+
+    def do_connect(self) -> None:
+        self.port = socket.create_connection(self.destination_addr, timeout=self.connect_timeout_s)
+        self.port.setblocking(False)
+        mavutil.set_close_on_exec(self.port.fileno())
+        self.port.setsockopt(socket.SOL_TCP, socket.TCP_NODELAY, 1)
+
+
 def open_connection(
     url: str,
     source_system: int,
@@ -160,6 +179,7 @@ def open_connection(
     udp_timeout_s: float = 0.0,
     signing: SigningSettings | None = None,
     gate: SigningGate | None = None,
+    connect_timeout_s: float = 1.0,
 ):
     """Open one MAVLink 2 connection (a pymavlink ``mavfile``) from our identity.
 
@@ -167,8 +187,8 @@ def open_connection(
     ``signing`` (payload.adapters.mavlink_signing; key from a file readable by its owner only) every
     outgoing frame is signed, and incoming frames unsigned, wrongly signed or replayed are refused
     (unless ``signing.allow_unsigned``) and counted by ``gate`` (a new :class:`SigningGate` if None).
-    TCP is tried once (no blocking retries); mavutil's own auto-reconnect is off, the link
-    re-connects by itself.
+    TCP is tried once, for at most ``connect_timeout_s`` (no blocking retries); mavutil's own
+    auto-reconnect is off, the link re-connects by itself.
 
     Raises:
         ValueError: a bad URL. OSError: the connection cannot be opened (TCP refused, port taken).
@@ -176,7 +196,7 @@ def open_connection(
     kind, address, url_baud = parse_url(url)
     common = dict(source_system=source_system, source_component=source_component, autoreconnect=False)
     if kind == "tcp":
-        conn = mavutil.mavlink_connection("tcp:" + address, retries=1, **common)
+        conn = _BoundedTcp(address, connect_timeout_s, **common)
     elif kind == "udpin":
         conn = mavutil.mavlink_connection("udpin:" + address, udp_timeout=udp_timeout_s, **common)
     elif kind == "udpout":
@@ -488,6 +508,7 @@ class MavlinkLink:
                 cfg.heartbeat_timeout_s,
                 signing=cfg.signing,
                 gate=self.signing_gate,
+                connect_timeout_s=min(1.0, cfg.heartbeat_timeout_s),
             )
         except (OSError, ImportError) as exc:  # ImportError: pyserial missing for a serial URL
             self.counters["connect_failures"] += 1
@@ -540,7 +561,7 @@ class MavlinkLink:
     # --- the loop ------------------------------------------------------------------------------
     def poll(self, max_messages: int = 2000) -> int:
         """One pass: (re)connect if due, take every waiting message, send what is due. Returns the
-        number of messages handled. Never blocks (a TCP connect is one attempt)."""
+        number of messages handled. Never blocks (a TCP connect is one attempt, bounded in time)."""
         with self._poll_lock:
             now = self._wall()
             if self._conn is None:

@@ -588,3 +588,26 @@ def test_bad_urls_are_refused(url) -> None:
 def test_bad_configuration_is_refused(kwargs, field) -> None:
     with pytest.raises(ValueError, match=field):
         MavlinkLinkConfig(**({"url": "udpin:127.0.0.1:0"} | kwargs))
+
+
+def test_a_tcp_connect_nobody_answers_is_bounded_and_counted() -> None:
+    """A listener whose accept queue is full drops the SYN: a blocking connect without a time-out waits
+    for the kernel's SYN retries (about 2 minutes), and the payload's loop with it. The link's connect
+    gives up after its time-out (here 0.3 s: ``heartbeat_timeout_s``) and counts a failure."""
+    import time
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(0)  # room for one pending connection, never accepted
+    filler = socket.create_connection(srv.getsockname(), timeout=1.0)
+    link = make_link(f"tcp:127.0.0.1:{srv.getsockname()[1]}", heartbeat_timeout_s=0.3)
+    try:
+        t0 = time.monotonic()
+        assert link.poll() == 0
+        waited = time.monotonic() - t0
+        assert link.counters["connect_failures"] == 1 and link.state == "disconnected"
+        assert waited < 20.0, f"poll held for {waited:.1f} s by a TCP connect"  # a hang, not a speed
+    finally:
+        link.close()
+        filler.close()
+        srv.close()
