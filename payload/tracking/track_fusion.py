@@ -404,7 +404,8 @@ class TrackFusion:
                     cands.add(got[0])
             cands -= taken
             if cands:
-                label[cl] = min(cands, key=lambda lab: (since[lab][0] if lab in since else born[lab], lab))
+                label[cl] = min(cands, key=lambda lab: (since[lab][0] if lab in since else born.get(lab, t_s),
+                                                        lab))
             else:  # every label it carries went to a cluster that carried it longer: its smallest member
                 label[cl] = members[cl][0][1]
             taken.add(label[cl])

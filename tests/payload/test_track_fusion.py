@@ -146,6 +146,18 @@ def test_label_tenure_is_taken_from_batch_times_so_late_peers_agree():
     assert out1[-1].track_id.tolist() == out2[-1].track_id.tolist() == [B1]
 
 
+def test_an_inherited_label_unused_for_a_while_is_taken_up_again():
+    # A1 and B1 named A1; both UAVs fall silent; B1 comes back alone 5 s later (A1's tenure forgotten,
+    # its originator gone): B1 still carries A1 and the cluster takes it again
+    fus = TrackFusion(FusionConfig(peer_timeout_s=1.0))
+    f = fus.step(0.0, {1: _batch(0.0, [A1], [(0, 0)]), 2: _batch(0.0, [B1], [(1, 0)])})
+    assert f.track_id.tolist() == [A1]
+    f = fus.step(3.0, {3: _batch(3.0, [C1], [(500, 0)])})
+    assert f.track_id.tolist() == [C1]
+    f = fus.step(5.0, {2: _batch(5.0, [B1], [(1, 0)]), 3: _batch(5.0, [C1], [(500, 0)])})
+    assert _ids_by_member(f) == {B1: A1, C1: C1}
+
+
 def test_equal_tenures_take_the_smallest_label():
     fus = TrackFusion()
     fus.step(0.0, {1: _batch(0.0, [A2], [(0, 0)]), 2: _batch(0.0, [B1], [(60, 0)])})
