@@ -64,7 +64,7 @@ from pathlib import Path
 import numpy as np
 
 from groundlink.alerts import RaisedBehaviour, make_alert, severity_of
-from payload.security_events import SecurityEvent
+from payload.security_events import SecurityEvent, SecurityReporter, process_reporter
 from payload.wire.alert import Alert
 
 __all__ = [
@@ -238,6 +238,7 @@ class Record:
             self._db = sqlite3.connect(self.path, isolation_level=None, timeout=busy_timeout_s)
         self._last_sample_t: dict[int, float] = {}
         self._last_mode: dict[int, tuple[float, int]] = {}
+        self._security_synced: tuple[int, dict[tuple[str, str], int], float] | None = None
         try:
             self._open(note)
         except Exception:
@@ -615,6 +616,23 @@ class Record:
                 )
                 n += cur.rowcount
         return n
+
+    def sync_security(self, reporter: SecurityReporter | None = None, *, force: bool = False,
+                      counts_every_s: float = 10.0) -> int:
+        """:meth:`write_security` of ``reporter`` (default the process's, payload.security_events),
+        cheap enough for every pass of the loop: a new event is written at once (durably), grown counts
+        at most every ``counts_every_s`` of wall time (or now with ``force``, e.g. at shutdown)."""
+        rep = reporter if reporter is not None else process_reporter()
+        events, counts = rep.events(), rep.counts()
+        last = self._security_synced
+        if last is not None and counts == last[1]:
+            return 0
+        now = time.monotonic()
+        new_events = last is None or len(events) != last[0]
+        if not (force or new_events or now - last[2] >= counts_every_s):
+            return 0
+        self._security_synced = (len(events), counts, now)
+        return self.write_security(events, counts) if events else 0
 
     def security_events(self) -> list[dict[str, object]]:
         """Every run's security rows, oldest first: run_id, kind, source, first_wall_s, text, detail,

@@ -184,6 +184,15 @@ class SecurityReporter:
         with self._lock:
             return self._summary_locked()
 
+    def totals(self) -> str:
+        """Refusals per kind for a status line, without spaces: ``mavlink_replayed=57,tracks_foreign_uav=3``
+        (sorted), or ``0``."""
+        with self._lock:
+            per: dict[str, int] = {}
+            for (kind, _), n in self._counts.items():
+                per[kind] = per.get(kind, 0) + n
+        return ",".join(f"{k}={n}" for k, n in sorted(per.items())) if per else "0"
+
     def counts(self) -> dict[tuple[str, str], int]:
         """(kind, source) -> refusals counted."""
         with self._lock:

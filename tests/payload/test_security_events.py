@@ -203,6 +203,22 @@ def test_record_keeps_one_row_per_kind_and_source_with_its_count(tmp_path):
         assert len(rec.security_events()) == 2
 
 
+def test_record_sync_writes_new_events_at_once_and_counts_at_a_bounded_rate(tmp_path):
+    from groundlink.record import Record
+
+    r = SecurityReporter("groundlink")
+    with Record(tmp_path / "rec.db") as rec:
+        assert rec.sync_security(r) == 0  # nothing reported yet
+        r.report("tracks_foreign_uav", "uav3")
+        assert rec.sync_security(r) == 1  # a new event: written at once
+        r.report("tracks_foreign_uav", "uav3")
+        assert rec.sync_security(r) == 0  # a grown count waits (counts_every_s) ...
+        assert rec.sync_security(r, force=True) == 1  # ... unless forced (shutdown)
+        assert [x["count"] for x in rec.security_events()] == [2]
+        assert r.totals() == "tracks_foreign_uav=2"
+    assert SecurityReporter().totals() == "0"
+
+
 def test_console_shows_a_security_report_as_a_security_row():
     from groundlink.alerts import AssembledText
     from groundlink.console import ConsoleState, format_plain
