@@ -141,9 +141,11 @@ class Feeder:
         self.bus.close()
 
 
-def _check_record(db, runs: tuple[int, int], heard: list[wire.Alert], gcs_texts: list[str]) -> int:
+def _check_record(
+    db, runs: tuple[int, int], heard: list[wire.Alert], gcs_texts: list[str]
+) -> tuple[int, int]:
     """The record after a kill (module doc): ``runs`` (lo, hi) bounds its runs (the starts that said
-    READY, all starts); returns its number of alerts."""
+    READY, all starts); returns its numbers of alerts and of alerts written but not marked sent."""
     with Record(db, readonly=True) as rec:
         assert rec.integrity_check() == "ok"
         assert runs[0] <= len(rec.runs()) <= runs[1], (rec.runs(), runs)
@@ -158,7 +160,7 @@ def _check_record(db, runs: tuple[int, int], heard: list[wire.Alert], gcs_texts:
     texts = {r.alert.text for r in rows}
     lost = sorted(set(gcs_texts) - texts)
     assert not lost, f"alerts heard by the GCS but not in the record: {lost}"
-    return len(rows)
+    return len(rows), sum(not r.sent for r in rows)
 
 
 @pytest.fixture
@@ -200,7 +202,7 @@ def _kill_loop(procs, cmd, feeder, gcs, db, iterations: int, seed: int) -> str:
     kinds = {"alert": 0, "ready": 0, "start": 0}
     per_run: list[int] = []
     wall0 = time.monotonic()
-    n_rows = ready = 0
+    n_rows = ready = pending_at_kills = resent_runs = 0
     for it in range(iterations):
         kind = "alert" if it == 0 else str(rng.choice(["alert", "alert", "ready", "start"]))
         kinds[kind] += 1
@@ -223,8 +225,10 @@ def _kill_loop(procs, cmd, feeder, gcs, db, iterations: int, seed: int) -> str:
         assert p.wait(10.0) == -9, p.tail()
         p._reader.join(5.0)  # every line it printed before it died (EOF on its stdout)
         ready += any("READY swarm=" in ln for ln in p.lines)
+        resent_runs += any("re-sent" in ln for ln in p.lines)
         per_run.append(len(feeder.pump_alerts()) - heard_before)
-        n_rows = _check_record(db, (ready, it + 1), feeder.alerts, gcs.snapshot())
+        n_rows, n_pending = _check_record(db, (ready, it + 1), feeder.alerts, gcs.snapshot())
+        pending_at_kills += n_pending > 0
     # at the end (late arrivals included): everything heard is in the record
     feeder.bus.wait(0.5)
     _check_record(db, (ready, iterations), feeder.pump_alerts(), gcs.snapshot())
@@ -240,7 +244,9 @@ def _kill_loop(procs, cmd, feeder, gcs, db, iterations: int, seed: int) -> str:
     assert not unsaid, f"alerts marked sent in the record that the GCS never heard: seq {unsaid}"
     pending = [r.alert.seq for r in rows if not r.sent]
     return (f"{iterations} kills {kinds}, {ready} reached READY; alerts heard on Zenoh {len(heard)}, "
-            f"by the GCS {len(said)}, in the record {n_rows} (left unsent by the last kill: {pending}); "
+            f"by the GCS {len(said)}, in the record {n_rows}; kills that left an alert written but not "
+            f"marked sent {pending_at_kills}, starts that re-sent one {resent_runs} "
+            f"(left by the last kill: {pending}); "
             f"heard per run {per_run}; {time.monotonic() - wall0:.1f} s")
 
 

@@ -13,14 +13,21 @@ waiting). What must hold, checked against the truth sitl recorded (tests.integra
 - the boot counter in the state directory (payload.adapters.boot_counter) is 0, 1, ... one per start,
   and the process says so (``track ids: uav 2, boot N``);
 - every local track id the restarted process publishes carries its new boot (payload.tracking.ids)
-  and is none of the ids seen on Zenoh before it started (local and fused, both UAVs);
+  and is none of the ids seen on Zenoh before it started (local and fused, both UAVs); so is every
+  fused id it publishes under its own UAV number (its fused ids under the peer's number are the
+  peer's live local ids: the same vehicle keeping its global id, as it must);
 - while payload 2 is down, payload 1's fused picture keeps every vehicle under the id it had;
 - within ``AGREE_WITHIN_S`` of traffic time after the restarted payload's READY both UAVs fuse each
   other's tracks again and publish the same fused ids (the same set at >= 90 % of common times), and
   each vehicle keeps the fused id it had before the kill.
 
+The same with payload 1 killed (the UAV whose local ids name the vehicles, being the smaller ids) is
+``long`` and an expected failure (strict): after its restart the survivor keeps the pre-kill ids it
+inherited while the restarted one names every vehicle after the survivor's tracks, a lasting
+disagreement (payload.tracking.track_fusion failure mode (a), not limited in time).
+
 The state directory lost or unwritable (the boot counter's fallbacks) is tested on the counter itself
-at the end of the module.
+at the end of the module: each fallback can hand out a boot already used (expected failures, strict).
 """
 
 from __future__ import annotations
