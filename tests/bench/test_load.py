@@ -1,0 +1,53 @@
+"""bench.load in its quick mode: the whole system (emulator, three payloads, ground link, console) on a
+tiny town; the last stdout line is one JSON object with the contract's keys and sane values (no speed
+is asserted: that is the benchmark's business)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bench.load import Counters, parse_status
+
+REPO = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.timeout(240)
+
+
+def test_status_lines_are_parsed_and_summaries_totalled():
+    c = Counters()
+    c.on_line("payload1", "12:00:00.000 INFO status: uav=1 link=up scans=4 t_last=12.500 batches_in=5 "
+              "refused=bad_key=2,time_backwards=1 stale_pose=3[position_stale=3] peers=2[2, 3] "
+              "zenoh_dropped=7 errors=0", 0.0)
+    c.on_line("payload1", "12:00:01.000 INFO stopped: uav=1 link=up scans=6 t_last=13.000 batches_in=7 "
+              "refused=0 stale_pose=3[position_stale=3] zenoh_dropped=0 errors=0", 0.0)
+    assert c.get("payload1", "scans") == 6 and c.get("payload1", "batches_in") == 7
+    assert c.get("payload1", "refused", summary=True) == 0
+    assert c.get("payload1", "refused", summary=True, final=False) == 0  # the newest line is the final one
+    assert c.bus("payload1", "zenoh_dropped") == 7  # taken while the bus was open
+    assert c.reasons("payload1", "stale_pose") == {"position_stale": 3}
+    assert c.t_last("payload1") == 13.0
+    assert parse_status("12:00:00.000 INFO READY uav=1") is None
+
+
+def test_quick_run_reports_the_contract_keys_with_sane_values():
+    out = subprocess.run([sys.executable, "-m", "bench.load", "--quick"], cwd=REPO, capture_output=True,
+                         text=True, timeout=200)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "load: sim" in out.stderr  # progress on stderr
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    for key in ("payload_cpu_share", "rss_mb_start", "rss_mb_end", "p99_latency_ms", "dropped"):
+        assert key in r, key
+    assert 0.0 < r["payload_cpu_share"] < 4.0
+    assert set(r["cpu_share_by_process"]) == {"payload1", "payload2", "payload3", "groundlink", "sitl"}
+    assert 50.0 < r["rss_mb_start"] < 2000.0 and 50.0 < r["rss_mb_end"] < 2000.0
+    assert isinstance(r["dropped"], int) and r["dropped"] == sum(r["dropped_by"].values()) >= 0
+    assert r["tracks_local"] >= 25  # 30 vehicles and the weaver, in view of every UAV
+    assert r["fused_batches_published"] > 0 and r["groundlink_batches_processed"] > 0
+    if r["alerts_with_latency"]:
+        assert 0.0 < r["p99_latency_ms"] < 120_000.0
+    else:
+        assert r["p99_latency_ms"] is None
