@@ -17,7 +17,8 @@ What it does with what it hears (:class:`ConsoleState`, filled by :class:`Mavlin
   MAV_TYPE_ONBOARD_CONTROLLER; GCS) and the age of its last heartbeat.
 - ``--signing-key-file FILE`` (MAVLink 2 signing, payload.adapters.mavlink_signing): our frames are
   signed, and frames unsigned, wrongly signed or replayed are refused before any of the above and
-  counted (``listener.endpoint.stats['signing_refused_<kind>']``).
+  counted (``listener.endpoint.stats['signing_refused_<kind>']``); the first refusal of each kind is
+  shown as a security row of the console's own (``GW SECURITY console: ...``, system 0), once.
 
 Front ends:
 
@@ -53,6 +54,7 @@ from groundlink.adapters.mavlink_links import Endpoint
 from groundlink.alerts import AssembledText, StatusTextAssembler, parse_alert_text, severity_name
 from payload.adapters.mavlink_signing import SigningSettings
 from payload.security_events import TEXT_PREFIX as SECURITY_PREFIX
+from payload.security_events import SecurityEvent, SecurityReporter
 
 __all__ = ["ConsoleAlert", "ConsoleState", "HeardRow", "MavlinkListener", "format_plain", "main", "role_of"]
 
@@ -185,6 +187,10 @@ class MavlinkListener:
                  signing: SigningSettings | None = None):
         self.endpoint = Endpoint(url, signing=signing)  # signing: refuses unsigned/bad frames, counted
         self.state = state
+        self.security = SecurityReporter("console")  # its own refusals, shown once per kind
+        self.security.add_sink(self._show_security)
+        self.endpoint.signing_gate.on_refusal = lambda kind: self.security.report(
+            f"mavlink_{kind}", self.endpoint.name, f"{kind} frame refused")
         self._mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self._asm = StatusTextAssembler(reassembly_timeout_s)
         self._period = 1.0 / heartbeat_hz
@@ -202,6 +208,9 @@ class MavlinkListener:
         if self._thread is not None:
             self._thread.join(2.0)
         self.endpoint.close()
+
+    def _show_security(self, event: SecurityEvent) -> None:
+        self.state.add_text(AssembledText(0, 0, event.severity, event.text, 0, 1, True), event.wall_s)
 
     def _heartbeat(self) -> None:
         msg = self._mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,

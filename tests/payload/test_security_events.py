@@ -229,3 +229,27 @@ def test_console_shows_a_security_report_as_a_security_row():
     other = state.add_text(AssembledText(1, 1, 6, "PreArm: Need Position Estimate", 0, 1, True), 1.7e9)
     assert row.is_security and not row.is_alert and not other.is_security
     assert f'ALERT level=security text="{text}" from=2/191' in format_plain(row)
+
+
+def test_the_console_shows_its_own_signing_refusals_once():
+    import socket
+
+    from groundlink.console import ConsoleState, MavlinkListener
+    from sitl.vehicle import wait_until
+
+    key = np.random.default_rng(6).bytes(32)
+    listener = MavlinkListener("udpin:127.0.0.1:0", ConsoleState(), signing=SigningSettings(key)).start()
+    rogue = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=191)  # unsigned, as the ground link
+        frame = bytes(mav.statustext_encode(2, b"INJECTED", 0, 0).pack(mav))
+        for _ in range(20):
+            rogue.sendto(frame, ("127.0.0.1", listener.endpoint.local_port))
+        assert wait_until(lambda: listener.endpoint.stats.get("signing_refused_unsigned", 0) >= 20, 8.0)
+        rows = [r for r in listener.state.rows() if r.is_security]
+        assert [r.text for r in rows] == [
+            f"GW SECURITY console: unsigned MAVLink frames refused on {listener.endpoint.name}"]
+        assert not any("INJECTED" in r.text for r in listener.state.rows())
+    finally:
+        rogue.close()
+        listener.stop()
