@@ -69,10 +69,12 @@ DELAY_S = 0.2  # wall seconds (module doc: SPEEDUP times that in track time)
 SETTLE_S = 25.0  # traffic seconds before scoring (start, initiation, confirmation, first fusion)
 PEER_TIMEOUT_S = 4.0  # fusion.peer_timeout_s of SPEEDUP_SLACK
 FUSED_ERROR_BOUND_M = 6.0  # mean |dx|, |dy| of fused tracks (measured figures: see the report lines)
-# share of fused batches holding both UAVs' tracks. Under 30 % loss TCP stalls (retransmission
-# time-outs of 0.2-0.8 s wall, 2-8 s of track time here) leave a UAV on its own tracks for a while:
-# measured 62-100 % of batches fused both; with the delay 100 %.
-FUSED_BOTH_MIN = {"loss": 0.5, "delay": 0.8}
+# share of fused batches holding both UAVs' tracks. Under 30 % loss TCP stalls: a segment lost again
+# on retransmission doubles the time-out (0.2, 0.4, 0.8, 1.6, 3.2 s wall), the peer's batches then
+# arrive in a burst, too late to count, and the UAV fuses its own tracks for a while (4x: up to ~16 s
+# of track time). Measured 36-100 % of batches fused both (nearly every batch arrives in the end);
+# with the delay 100 %.
+FUSED_BOTH_MIN = {"loss": 0.25, "delay": 0.8}
 RECOVER_S = 45.0  # traffic seconds from the heal to every UAV fusing all three again (test doc)
 SETTLE_IDS_S = 10.0  # traffic seconds after the recovery before the one-id-per-vehicle check
 READY_TIMEOUT_S = 30.0
@@ -296,6 +298,13 @@ def one_id_per_vehicle(scores: dict[int, Score], duplicates: dict[int, tuple[int
                     f"{ {u: d for u, (d, _) in duplicates.items()} }, dominant ids {[hex(i) for i in first]}")
 
 
+def status_count(proc: Proc, name: str) -> int:
+    """Counter ``name`` of the payload's last status line (its ``stopped:`` line after a stop)."""
+    found = [m for ln in proc.lines if (m := re.search(rf"\b{name}=(\d+)", ln))]
+    assert found, f"{proc.name}: no {name}= in its status lines:\n{proc.tail()}"
+    return int(found[-1].group(1))
+
+
 def dropped_packets(ruleset: str) -> int:
     return sum(int(m) for m in re.findall(r"counter packets (\d+)", ruleset))
 
@@ -334,15 +343,23 @@ def test_two_uavs_fuse_through_a_lossy_or_delayed_network(fault, rigs, procs, re
         both = sum(m == 0b11 for m in masks)
         present = sc.paired + sc.missed
         err = sc.mean_error()
-        lines.append(f"{fault}: uav{u} fused: mean |dx|,|dy| {err.round(2).tolist()} m, "
-                     f"both UAVs in {both}/{len(masks)} batches, missed {sc.missed}/{present}, "
-                     f"extra {sc.unpaired_tracks}, id switches {sc.id_switches()}")
+        fused_both = [x for x in fused if int(np.bitwise_or.reduce(x.contributors, initial=0)) == 0b11]
+        err_both = score_batches(fused_both, run.traffic, run.offset_s, SETTLE_S, t_end).mean_error()
+        peer = 3 - u
+        got = status_count(run.payloads[u - 1], "peer_batches")
+        sent = status_count(run.payloads[peer - 1], "published_local")
+        lines.append(f"{fault}: uav{u} fused: mean |dx|,|dy| {err.round(2).tolist()} m (batches fusing both "
+                     f"{err_both.round(2).tolist()} m), both UAVs in {both}/{len(masks)} batches, missed "
+                     f"{sc.missed}/{present}, id switches {sc.id_switches()}; got {got} of uav{peer}'s "
+                     f"{sent} local batches")
         checks += [
             (f"uav{u} fused batches {len(masks)}", len(masks) >= 0.8 * 2.0 * (t_end - SETTLE_S)),
             (f"uav{u} batches fusing both UAVs {both}/{len(masks)}",
              both >= FUSED_BOTH_MIN[fault] * len(masks)),
             (f"uav{u} missed {sc.missed}/{present}", sc.missed <= 0.05 * present),
             (f"uav{u} mean error {err}", bool((err < FUSED_ERROR_BOUND_M).all())),
+            (f"uav{u} mean error fusing both {err_both}", bool((err_both < FUSED_ERROR_BOUND_M).all())),
+            (f"uav{u} got {got} of uav{peer}'s {sent} local batches", got >= 0.9 * sent > 0),
         ]
     dups = {u: second_tracks(run.recorder.batches[(u, "fused")], run.traffic, run.offset_s, SETTLE_S, t_end)
             for u in (1, 2)}
