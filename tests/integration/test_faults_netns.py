@@ -4,28 +4,41 @@ UAVs' Zenoh sessions cross a hub namespace where nftables drops packets; the del
 relay (tests.integration.delay_relay: the kernel has no netem).
 
 What runs where: ``groundwatch-payload`` k inside ``gw-<pid>-<n>-uav<k>`` listens on
-``tcp/10.231.k.2:7447`` and connects to the lower-numbered UAVs' addresses (or, for the delay, to a
-delaying relay in the hub); scouting off. The emulator (``groundwatch-sitl run --scenario town``, one
-process for every UAV) and the test's track recorder stay in the root namespace and reach each payload
-through relays without delay (MAVLink over a UDP bridge, Zenoh over a TCP bridge): that traffic never
-crosses the hub, so only the UAV-to-UAV links are degraded -- the sensor and the autopilot are on board.
+``tcp/10.231.k.2:7447`` and connects to the lower-numbered UAVs' addresses (for the delay: to a
+delaying relay in the hub each, the direct paths cut); scouting off. The emulator (``groundwatch-sitl
+run --scenario town``, 8 vehicles and the weaver, one process for every UAV) and the test's recorder
+stay in the root namespace and reach each payload through relays without delay (MAVLink over a UDP
+bridge, Zenoh over a TCP bridge): that traffic never crosses the hub, so only the UAV-to-UAV links are
+degraded -- the sensor and the autopilot are on board. The recorder also hears the emulator's
+detections: their newest time is the simulation's time when a fault is switched (:meth:`NsSwarm.sim_time`).
 
-The simulation runs ``SPEEDUP`` times the wall clock; the waits are on the traffic time of the recorded
-fused tracks, never sleeps. A wall-clock network fault lasts ``SPEEDUP`` times longer in message time:
-the 200 ms relay delay is 2 s of track time here, the test is harsher than the fault named.
+The simulation runs ``SPEEDUP`` times the wall clock; the waits are on the traffic time of recorded
+batches, never sleeps. A wall-clock fault is ``SPEEDUP`` times longer in message time: the 200 ms delay
+is 2 s of track time at 10x (harsher than the fault named), and a 30 % loss stream at 10x is ten times
+the real data rate, which TCP at that loss cannot carry -- the loss test runs at 4x.
 
-Must hold:
+Must hold (figures measured on this machine, 2026-12-13, in the report lines each test prints):
 
-- loss, delay: the fused picture is still formed (most fused batches have both UAVs' tracks), the fused
-  error stays bounded (``FUSED_ERROR_BOUND_M``), the UAVs name every vehicle alike;
-- partition (UAV 3 cut off from 1 and 2, then healed): while cut off, UAV 3's fused picture is its own
-  tracks only and still holds every vehicle; UAVs 1 and 2 fuse on without it; after the heal all three
-  fuse again within ``RECOVER_S`` and no vehicle carries two global ids -- defined: from ``SETTLE_IDS_S``
-  after the recovery to the end, at every time all three UAVs published fused tracks, each truth vehicle
-  is paired (tests.integration.scoring: assignment, gate 30 m) with one fused track on each UAV; the
-  vehicle carries one global id when those tracks have the same id. Asserted: every vehicle's dominant
-  id is the same on all UAVs and distinct between vehicles, >= 97 % of the (time, vehicle) samples carry
-  one id, and no UAV holds a second fused track for a vehicle in more than 2 % of its scans.
+- loss (30 % each way on every UAV-to-UAV packet), delay (200 ms each way): every UAV keeps its whole
+  own picture (missed <= 5 %); the fused picture is still formed (``FUSED_BOTH_MIN`` of the batches hold
+  both UAVs' tracks; measured: loss 36-100 %, TCP back-off stalls; delay 100 %); nearly every peer
+  batch is delivered (>= 90 %; measured 100 %); the fused error stays below ``FUSED_ERROR_BOUND_M``
+  (measured mean |dx|, |dy| 2.4-2.9 m with loss, 2.5-2.9 m with the delay, ~2 m clean); one global id
+  per vehicle (below).
+- partition (UAV 3 cut off from 1 and 2 for 40 s of traffic time, longer than ``fusion.forget_after_s``,
+  then healed): from ``PEER_TIMEOUT_S`` + 2 s after the cut to the heal, UAV 3's fused batches hold its
+  own tracks only and still every vehicle (measured 0 missed, 3.0/2.5 m), UAVs 1 and 2 fuse each other
+  and never UAV 3's tracks; after the heal every UAV fuses all three again within ``RECOVER_S``
+  (measured 4.5-28 traffic s = 0.5-2.8 wall s: TCP's retransmission time-out grew during the cut) and no
+  vehicle carries two global ids.
+
+One global id per vehicle, defined: from ``SETTLE_IDS_S`` after the recovery (loss, delay: from
+``SETTLE_S``) to the end, at every time all UAVs published fused tracks, each truth vehicle is paired
+(tests.integration.scoring: assignment, gate ``GATE_M``) with one fused track on each UAV; the vehicle
+carries one global id when those tracks have the same id. Asserted: every vehicle's dominant id is the
+same on all UAVs and distinct between vehicles, >= 97 % of the (time, vehicle) samples carry one id,
+and on each UAV a second fused track within ``GATE_M`` of a vehicle (left over by the assignment) in
+<= 1 % of the paired samples.
 """
 
 from __future__ import annotations
@@ -106,10 +119,11 @@ def procs(rigs):  # after rigs: torn down first, so no process holds a namespace
 
 
 @pytest.fixture
-def relays():
-    made: list[TcpRelay | UdpBridge] = []
+def closers():
+    """Relays, bridges and the recorder of a test, closed at teardown (closing twice is harmless)."""
+    made: list[TcpRelay | UdpBridge | TrackRecorder] = []
     yield made
-    for r in made:
+    for r in reversed(made):
         r.close()
 
 
@@ -161,7 +175,7 @@ class NsSwarm:
             assert p.stop() == 0, p.tail()
 
 
-def start_swarm(rig: NetnsRig, procs: ProcGroup, relays: list, tmp_path: Path, duration_s: float,
+def start_swarm(rig: NetnsRig, procs: ProcGroup, closers: list, tmp_path: Path, duration_s: float,
                 speedup: float, delay_s: float | None = None, loss_percent: int = 0) -> NsSwarm:
     """Start ``rig.n_uavs`` payloads (UAV k connects to every j < k: directly, or with ``delay_s`` through
     a delaying relay in the hub, direct paths then cut), wait for the full mesh, set the loss, then start
@@ -173,11 +187,11 @@ def start_swarm(rig: NetnsRig, procs: ProcGroup, relays: list, tmp_path: Path, d
     delayed = []
     for k in range(1, n + 1):
         ns = rig.netns(k)
-        relays.append(UdpBridge(NsAddr(None, "127.0.0.1", udp_base + 10 * (k - 1)),
+        closers.append(UdpBridge(NsAddr(None, "127.0.0.1", udp_base + 10 * (k - 1)),
                                 NsAddr(ns, "127.0.0.1", MAVLINK_PORT)))
         bridge = TcpRelay(NsAddr(None, "127.0.0.1", 0), NsAddr(ns, rig.uav_address(k), ZENOH_PORT),
                           name=f"access{k}")
-        relays.append(bridge)
+        closers.append(bridge)
         access.append(bridge.endpoint)
     if delay_s is not None:
         rig.partition([[k] for k in range(1, n + 1)])  # only the relays carry UAV-to-UAV traffic
@@ -190,7 +204,7 @@ def start_swarm(rig: NetnsRig, procs: ProcGroup, relays: list, tmp_path: Path, d
                 continue
             relay = TcpRelay(NsAddr(rig.hub, rig.hub_address(k), 0),
                              NsAddr(rig.hub, rig.uav_address(j), ZENOH_PORT), delay_s, name=f"delay{k}to{j}")
-            relays.append(relay)
+            closers.append(relay)
             delayed.append(relay)
             connect.append(relay.endpoint)
         cfg = payload_config(
@@ -209,6 +223,7 @@ def start_swarm(rig: NetnsRig, procs: ProcGroup, relays: list, tmp_path: Path, d
         rig.set_loss(loss_percent)
     sitl_endpoint = loopback(free_tcp_port())
     recorder = TrackRecorder(swarm, [*access, sitl_endpoint])
+    closers.append(recorder)
     detections = recorder.bus.subscribe(keys.all_detections_expr(swarm), capacity=100_000)
     record = tmp_path / "record"
     sitl = procs.start("sitl", sitl_cmd(
@@ -218,11 +233,7 @@ def start_swarm(rig: NetnsRig, procs: ProcGroup, relays: list, tmp_path: Path, d
         "--zenoh-listen", sitl_endpoint, *sum((["--zenoh-connect", e] for e in access), []),
         "--record", str(record),
     ))
-    try:
-        sitl.wait_line(rf"^READY uavs={n}", READY_TIMEOUT_S)
-    except BaseException:
-        recorder.close()
-        raise
+    sitl.wait_line(rf"^READY uavs={n}", READY_TIMEOUT_S)
     traffic, meta = read_record(record)
     return NsSwarm(rig, payloads, sitl, recorder, traffic, meta["uavs"][0]["clock_offset_s"], duration_s,
                    speedup, delayed, detections)
@@ -319,10 +330,10 @@ def report_and_assert(lines: list[str], checks: list[tuple[str, bool]]) -> None:
 
 
 @pytest.mark.parametrize("fault", ["loss", "delay"])
-def test_two_uavs_fuse_through_a_lossy_or_delayed_network(fault, rigs, procs, relays, tmp_path):
+def test_two_uavs_fuse_through_a_lossy_or_delayed_network(fault, rigs, procs, closers, tmp_path):
     duration = 60.0
     rig = rigs(2)
-    run = start_swarm(rig, procs, relays, tmp_path, duration, SPEEDUP[fault],
+    run = start_swarm(rig, procs, closers, tmp_path, duration, SPEEDUP[fault],
                       delay_s=DELAY_S if fault == "delay" else None,
                       loss_percent=LOSS_PERCENT if fault == "loss" else 0)
     run.finish()
@@ -368,11 +379,11 @@ def test_two_uavs_fuse_through_a_lossy_or_delayed_network(fault, rigs, procs, re
     report_and_assert(lines, checks + id_checks)
 
 
-def test_partition_keeps_local_tracks_then_heals_to_one_id_per_vehicle(rigs, procs, relays, tmp_path):
+def test_partition_keeps_local_tracks_then_heals_to_one_id_per_vehicle(rigs, procs, closers, tmp_path):
     duration = 140.0
     t_cut_at, t_heal_at = 35.0, 75.0  # traffic seconds: 40 s cut off (> fusion.forget_after_s, 30 s)
     rig = rigs(3)
-    run = start_swarm(rig, procs, relays, tmp_path, duration, SPEEDUP["partition"])
+    run = start_swarm(rig, procs, closers, tmp_path, duration, SPEEDUP["partition"])
     t_cut = run.wait_traffic_time(t_cut_at, 60.0)
     rig.partition([[1, 2], [3]])
     t_heal = run.wait_traffic_time(t_heal_at, 60.0)
@@ -405,8 +416,12 @@ def test_partition_keeps_local_tracks_then_heals_to_one_id_per_vehicle(rigs, pro
     for u in (1, 2):
         masks = contributor_masks(b[(u, "fused")], off, cut_from, cut_to)
         pair = sum(m == 0b011 for m in masks)
-        lines.append(f"cut off: uav{u} fused masks {sorted(set(masks))}, both 1 and 2 in {pair}/{len(masks)}")
+        sc = score_batches(b[(u, "fused")], run.traffic, off, cut_from, cut_to)
+        lines.append(f"cut off: uav{u} fused masks {sorted(set(masks))}, both 1 and 2 in "
+                     f"{pair}/{len(masks)}, missed {sc.missed}/{sc.paired + sc.missed}")
         checks += [
+            (f"uav{u} tracks every vehicle while 3 is cut off: missed {sc.missed}/{sc.paired + sc.missed}",
+             sc.missed <= 0.05 * (sc.paired + sc.missed)),
             (f"uav{u} fused no track of uav3 while it was cut off: {sorted(set(masks))}",
              all(m & 0b100 == 0 for m in masks)),
             (f"uav{u} fused 1 and 2 while 3 was cut off: {pair}/{len(masks)}", pair >= 0.8 * len(masks)),
