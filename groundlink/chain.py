@@ -887,13 +887,27 @@ class _Job:
     seen: int
 
 
+# features whose value over a window reads the window's samples only (so several tracks' windows can be
+# laid end to end in one call); any other feature is computed track by track
+_WINDOW_LOCAL = frozenset({"heading_change_deg", "turn_back_deg", "u_turn_deg", "stopped_s", "path_length_m",
+                           "net_displacement_m", "closest_return_m", "speed_mean_mps", "speed_std_mps"})
+
+
 def _feature_at(name: str, jobs: list[_Job], qj: np.ndarray, qk: np.ndarray, window: int,
-                params) -> np.ndarray:
+                params, one: bool = False) -> np.ndarray:
     """A feature at the queried samples (kept index qk of job qj, each over the rule's window ending
-    there): groundlink.behaviours.features over the jobs' windows laid end to end; stop_duration_s
-    (not bounded by a window) is the duration the live track carries."""
+    there): groundlink.behaviours.features over the jobs' windows laid end to end (``_WINDOW_LOCAL``;
+    else, or ``one``, over one job's); stop_duration_s (not bounded by a window) is the duration the
+    live track carries."""
     if name == "stop_duration_s":
         return np.array([jobs[j].tr.stop_s[k] for j, k in zip(qj.tolist(), qk.tolist(), strict=True)])
+    if name not in _WINDOW_LOCAL and not one:  # it may read more than its windows: each track alone
+        v = np.empty(qj.size)
+        for j in np.unique(qj).tolist():
+            sel = np.flatnonzero(qj == j)
+            v[sel] = _feature_at(name, [jobs[j]], np.zeros(sel.size, dtype=np.int64), qk[sel], window, params,
+                                 one=True)
+        return v
     used = np.unique(qj)
     offset = np.zeros(len(jobs), dtype=np.int64)
     xs, ts, o = [], [], 0
