@@ -660,6 +660,8 @@ class MavlinkLink:
         self._flush_statustext(now)
 
     def _send(self, msg) -> None:
+        if self._conn is None:  # fed bytes (feed(): replay, fuzzing) with no connection to answer on
+            return
         try:
             self._conn.mav.send(msg)
         except OSError:
