@@ -36,6 +36,7 @@ import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+from payload.tracking.ids import format_track_id
 from payload.wire.alert import LEVELS, MAX_TEXT_CHARS, Alert
 
 __all__ = [
@@ -97,13 +98,13 @@ def severity_name(severity: int) -> str:
 
 def track_label(track_id: int) -> str:
     """A short label for a fused track id, for people: ``uav.boot.seq`` for the swarm's ids
-    (payload.tracking.ids layout: uav 16 bits, boot 16 bits, seq 32 bits), the decimal id when it is
+    (payload.tracking.ids layout: uav 8 bits, boot 24 bits, seq 32 bits), the decimal id when it is
     below 2**32 (ids of files and tests that do not use the layout)."""
     if isinstance(track_id, bool) or not isinstance(track_id, int) or not 0 <= track_id <= MAX_TRACK_ID:
         raise ValueError(f"track_id={track_id!r}: must be an integer in 0..2**64-1")
     if track_id < 2**32:
         return str(track_id)
-    return f"{track_id >> 48}.{(track_id >> 32) & 0xFFFF}.{track_id & 0xFFFFFFFF}"
+    return format_track_id(track_id)
 
 
 @dataclass(frozen=True)

@@ -15,15 +15,17 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from payload.tracking.ids import format_track_id
+
 __all__ = ["FusedScore", "score_fused", "track_label"]
 
 
 def track_label(track_id: int) -> str:
-    """``uav.boot.seq`` of a swarm track id (payload.tracking.ids layout: uav 16 bits, boot 16, seq 32;
+    """``uav.boot.seq`` of a swarm track id (payload.tracking.ids layout: uav 8 bits, boot 24, seq 32;
     the decimal id below 2**32), as the alerts and the console print it (groundlink.alerts)."""
     if track_id < 2**32:
         return str(track_id)
-    return f"{track_id >> 48}.{(track_id >> 32) & 0xFFFF}.{track_id & 0xFFFFFFFF}"
+    return format_track_id(track_id)
 
 
 @dataclass

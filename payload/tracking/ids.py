@@ -2,17 +2,16 @@
 
 Layout of a local track id (most significant bits first)::
 
-    | uav_id : 16 bits | boot : 16 bits | seq : 32 bits |
-    id = (uav_id << 48) | (boot << 32) | seq
+    | uav_id : 8 bits | boot : 24 bits | seq : 32 bits |
+    id = (uav_id << 56) | (boot << 32) | seq
 
-- ``uav_id`` is the UAV's number (the swarm uses 1..64, see payload.keys), so ids of different UAVs
-  never collide, and sorting ids sorts by UAV first (track fusion relies on neither, but it helps a
-  reader: ``split_track_id`` recovers the UAV of any id).
-- ``boot`` is a per-UAV process-start counter that the process persists and increments at each start
-  (e.g. a file in its state directory); a restarted process therefore never hands out an id its
-  previous run published, even though its ``seq`` starts again at 1. 65,536 restarts then it wraps:
-  the process must treat the counter modulo 2**16 and accept that ids of a run 65,536 restarts ago
-  may come back.
+- ``uav_id`` is the UAV's number (the swarm uses 1..64, see payload.keys; a MAVLink system id is 8
+  bits), so ids of different UAVs never collide, and sorting ids sorts by UAV first (track fusion
+  relies on neither, but it helps a reader: ``split_track_id`` recovers the UAV of any id).
+- ``boot`` is a per-UAV process-start number that never repeats within 2**24 starts or 2**24 tenths
+  of a second (19.4 days): payload.adapters.boot_counter keeps it in the state directory as a hybrid
+  of a counter and the wall clock, so a restarted process never hands out an id an earlier run
+  published, even though its ``seq`` starts again at 1.
 - ``seq`` counts the tracks of one run from ``start_seq`` (default 1, so no id is ever 0). The
   allocator raises :class:`IdSpaceExhaustedError` rather than wrap after 2**32 - 1 tracks (at 100 new tracks a
   second, 1.36 years of one run).
@@ -24,15 +23,16 @@ from __future__ import annotations
 
 import numpy as np
 
-UAV_SHIFT = 48
+UAV_SHIFT = 56
 BOOT_SHIFT = 32
-MAX_UAV_FIELD = 2**16 - 1
-MAX_BOOT = 2**16 - 1
+MAX_UAV_FIELD = 2**8 - 1
+MAX_BOOT = 2**24 - 1
 MAX_SEQ = 2**32 - 1
 
 __all__ = [
     "IdSpaceExhaustedError",
     "TrackIdAllocator",
+    "format_track_id",
     "make_track_id",
     "split_track_id",
 ]
@@ -52,7 +52,7 @@ def _check_field(name: str, value: int, hi: int) -> int:
 
 
 def make_track_id(uav_id: int, boot: int, seq: int | np.ndarray) -> np.ndarray:
-    """``(uav_id << 48) | (boot << 32) | seq`` as uint64; ``seq`` scalar or (k,) array (module doc)."""
+    """``(uav_id << 56) | (boot << 32) | seq`` as uint64; ``seq`` scalar or (k,) array (module doc)."""
     uav_id = _check_field("uav_id", uav_id, MAX_UAV_FIELD)
     boot = _check_field("boot", boot, MAX_BOOT)
     seq_arr = np.asarray(seq)
@@ -71,12 +71,18 @@ def split_track_id(track_id: int | np.ndarray) -> tuple[np.ndarray, np.ndarray, 
     return uav, boot, seq
 
 
+def format_track_id(track_id: int) -> str:
+    """``"uav.boot.seq"``: how logs, alerts and the console show an id (module doc)."""
+    track_id = int(track_id)
+    return f"{track_id >> UAV_SHIFT}.{(track_id >> BOOT_SHIFT) & MAX_BOOT}.{track_id & MAX_SEQ}"
+
+
 class TrackIdAllocator:
     """Hands out the ids of one run: ``make_track_id(uav_id, boot, seq)``, seq = start_seq, start_seq + 1, ..
 
     Args:
-        uav_id: 0..65535 (the swarm's UAVs are 1..64).
-        boot: 0..65535, the persisted process-start counter (module doc).
+        uav_id: 0..255 (the swarm's UAVs are 1..64).
+        boot: 0..2**24 - 1, the persisted process-start number (module doc).
         start_seq: first ``seq`` handed out (default 1).
     """
 

@@ -42,7 +42,7 @@ import numpy as np
 import pytest
 
 from payload.adapters import boot_counter
-from payload.tracking.ids import split_track_id
+from payload.tracking.ids import UAV_SHIFT, split_track_id
 from tests.integration.procs import (
     REPO,
     SPEEDUP_SLACK,
@@ -217,7 +217,7 @@ def _kill_and_restart(procs, tmp_path, victim: int, storm: bool) -> list[tuple[s
                        set(uav.tolist()) == {v} and set(boots.tolist()) == {boot}))
         clash = sorted(new & seen)
         checks.append((f"boot {boot}: local ids already seen before the start {clash[:5]}", not clash))
-        own_fused = {i for i in _ids(_since(recorder, mark_at, (v, "fused"))) if i >> 48 == v}
+        own_fused = {i for i in _ids(_since(recorder, mark_at, (v, "fused"))) if i >> UAV_SHIFT == v}
         checks.append((f"boot {boot}: uav {v}'s own fused ids seen before {sorted(own_fused & seen)[:5]}",
                        not own_fused & seen))
         lines.append(f"boot {boot}: {len(new)} local ids, none of the {len(seen)} ids seen before")
@@ -312,7 +312,9 @@ def _distinct(boots: list[int | None]) -> bool:
 def test_boot_counter_one_number_per_start_in_its_state_directory(tmp_path):
     state = tmp_path / "state"
     boots = _boots([lambda: boot_counter.next_boot(state)] * 5)
-    assert boots == [0, 1, 2, 3, 4] and _boot_file(state) == 4
+    pairs = zip(boots, boots[1:], strict=False)
+    assert _distinct(boots) and all(boot_counter.later_boot(a, b) == b for a, b in pairs)
+    assert _boot_file(state) == boots[-1]
     assert sorted(p.name for p in state.iterdir()) == ["boot"]  # no temporary file left behind
 
 
@@ -356,20 +358,10 @@ def _unwritable_after_file(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("case", [
-    pytest.param(_lost, id="lost", marks=pytest.mark.xfail(strict=True, reason=(
-        "boot_counter.next_boot: a missing state directory (wiped, re-imaged, a tmpfs) is created and "
-        "the count starts again at boot 0: the ids of the first run come back, silently"))),
-    pytest.param(_corrupt, id="corrupt", marks=pytest.mark.xfail(strict=True, reason=(
-        "boot_counter.next_boot: a boot file that is not a number is read as 'no previous start': boot 0 "
-        "again, silently"))),
-    pytest.param(_unwritable_same_second, id="unwritable-same-second", marks=pytest.mark.xfail(
-        strict=True, reason=(
-            "boot_counter.next_boot: the wall-clock fallback (seconds mod 2**16) gives two starts within "
-            "one second the same boot (documented; a kill -9 and a manual restart, or RestartSec < 1)"))),
-    pytest.param(_unwritable_after_file, id="unwritable-after-counter", marks=pytest.mark.xfail(
-        strict=True, reason=(
-            "boot_counter.next_boot: the wall-clock fallback can land on a boot the file counter "
-            "already handed out (p = boots used / 65536 per fallback start)"))),
+    pytest.param(_lost, id="lost"),
+    pytest.param(_corrupt, id="corrupt"),
+    pytest.param(_unwritable_same_second, id="unwritable-same-second"),
+    pytest.param(_unwritable_after_file, id="unwritable-after-counter"),
 ])
 def test_boot_counter_fallbacks_never_reuse_a_boot(tmp_path, monkeypatch, case):
     boots = _boots(case(tmp_path, monkeypatch))

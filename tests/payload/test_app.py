@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from payload import keys, wire
-from payload.adapters.boot_counter import next_boot
 from payload.adapters.sd_notify import Notifier
 from payload.adapters.zenoh_bus import AliveEvent, Received
 from payload.app import PayloadApp, RateLimiter, link_config
@@ -20,7 +19,7 @@ from payload.config import parse_config
 from payload.conversion import detections_to_ground
 from payload.maths.frames import NED_TO_ENU
 from payload.maths.measurement import enu_to_spherical, spherical_to_ground
-from payload.tracking.ids import split_track_id
+from payload.tracking.ids import make_track_id, split_track_id
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "systemd" / "payload.example.toml"
 UAV_POS = np.array([400.0, 700.0, 500.0])
@@ -116,7 +115,8 @@ def test_scans_become_tracks_pose_loss_is_counted_told_and_recovers(app):
     tracks = app.tracker.tracks(confirmed_only=True)
     assert np.allclose(tracks.position[0], TARGET[:2], atol=1.0)
     uav, boot, _ = split_track_id(tracks.track_id[0])
-    assert int(uav) == 1 and int(boot) == 0
+    assert int(uav) == 1 and int(boot) == app.boot
+    assert (app.config.state_path / "boot").read_text() == f"{app.boot}\n"
 
     # the pose stops at 5.0: a scan at 5.5 waits (its pose may come), then counts as stale
     deliver(app, key, wire.encode(scan(5.5)))
@@ -177,7 +177,7 @@ def test_peer_tracks_are_fused_until_its_token_goes(app):
     poses(app, 0.0, 10.0)
     app._on_alive(AliveEvent(keys.alive_key(SWARM, "payload", "uav2"), True, 0.0))
     assert app._alive == {2}
-    peer_id = np.array([(2 << 48) | 5], dtype=np.uint64)
+    peer_id = make_track_id(2, 0, np.array([5]))
     for k in range(1, 11):
         t = 0.5 * k
         state = np.array([[TARGET[0] + 1.0, 0.0, 0.0, TARGET[1] - 1.0, 0.0, 0.0]])
@@ -211,19 +211,6 @@ def test_rate_limiter():
     assert r.ready("a")
     r.reset("a")
     assert r.ready("a")
-
-
-def test_boot_counter_persists_and_wraps(tmp_path):
-    state = tmp_path / "state"
-    assert next_boot(state)[0] == 0
-    assert next_boot(state)[0] == 1
-    (state / "boot").write_text("65535\n")
-    assert next_boot(state)[0] == 0
-    blocker = tmp_path / "file"
-    blocker.write_text("")
-    boot, note = next_boot(blocker / "sub")  # a directory that cannot be made
-    assert 0 <= boot <= 0xFFFF and "wall clock" in note
-    assert "wall clock" in next_boot(None)[1]
 
 
 def test_conversion_is_the_sensor_position_plus_eq_5_6():
@@ -279,7 +266,7 @@ def test_cli_check_overrides_and_refusal(capsys):
 
 
 def _peer_batch(t_s: float, uav_id: int = 2, track_uav: int | None = None) -> wire.TrackBatch:
-    tid = np.array([((track_uav or uav_id) << 48) | 5], dtype=np.uint64)
+    tid = make_track_id(track_uav or uav_id, 0, np.array([5]))
     state = np.array([[TARGET[0], 0.0, 0.0, TARGET[1], 0.0, 0.0]])
     return wire.TrackBatch(
         uav_id=uav_id,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from payload.maths.fusion import covariance_intersection_pairs
-from payload.tracking.ids import TrackIdAllocator, make_track_id
+from payload.tracking.ids import TrackIdAllocator, make_track_id, split_track_id
 from payload.tracking.track_fusion import FusedTracks, FusionConfig, TrackFusion
 from payload.tracking.tracker import Tracker, Tracks
 from tests.payload.test_tracker import detect, match_clear_mot, simulate_truth
@@ -352,7 +352,7 @@ def test_a_restarted_peer_rejoins_under_the_same_global_ids():
     last = run.fused_on[2][-1]
     assert np.mean(last.n_members == 2) > 0.9
     uav1_ids = last.member_track_id[last.member_uav == 1]
-    assert np.all((uav1_ids >> np.uint64(32)) & np.uint64(0xFFFF) == 1)  # the new boot's tracks
+    assert np.all(split_track_id(uav1_ids)[1] == 1)  # the new boot's tracks
 
 
 def test_asynchronous_uavs_mostly_agree_on_ids():
