@@ -144,13 +144,13 @@ def check_against_truth(
     clock, may stall and skip due samples (its schedule restarts rather than bursting); a TIMESYNC
     mapping also moves with the round trips. A time with no sample near enough on one side is then
     refused as a gap, rightly. How much of the span has gaps depends on the machine's load, not on the
-    link: the share of good lookups was asserted (>= 75 % of the last 2 s) and failed about one run in
-    20 under load. So: each refusal is checked against the samples the buffer holds (a real gap), and
+    link: the share of good lookups was asserted (>= 75 % of the newest 2 s) and failed about one run
+    in 20 under load. So: each refusal is checked against the samples the buffer holds (a real gap), and
     each pose accepted against the truth."""
     buf = link.pose_buffer
     times = _stream_times(buf)
     t_hi = min(ts[-1] for ts in times) - v.clock.unix_at_boot_s - 0.05
-    t_lo = max(ts[0] for ts in times) - v.clock.unix_at_boot_s + 0.05
+    t_lo = max(max(ts[0] for ts in times) - v.clock.unix_at_boot_s + 0.05, t_hi - 2.0)  # the newest 2 s
     assert t_hi - t_lo > 1.0
     t_sim = rng.uniform(t_lo, t_hi, n)
     out = buf.lookup(sim_unix(v, t_sim))
