@@ -55,7 +55,7 @@ def test_track_label_splits_swarm_ids_and_keeps_small_ids():
     tid = int(make_track_id(3, 7, 42))
     assert track_label(tid) == "3.7.42"
     assert track_label(42) == "42"
-    assert track_label(2**64 - 1) == "65535.65535.4294967295"
+    assert track_label(2**64 - 1) == "255.16777215.4294967295"
     with pytest.raises(ValueError, match="track_id=-1"):
         track_label(-1)
 
