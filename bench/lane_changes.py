@@ -3,6 +3,7 @@
     python -m bench.lane_changes [--seeds 40] [--normal 40] [--noise-scale 1.0] [--profile default]
                                  [--behaviours default] [--conversion paper|ground]
     python -m bench.lane_changes --limit [--seeds 200] [--conversion paper|ground]
+    python -m bench.lane_changes --calibrate [--normal 96]
 
 Chain per run (the paper's, Sections 2-3; as bench.table1): two UAVs on the orbits of ERRATA point 12
 measure the vehicle at 2 Hz with the paper's noise, each UAV's detections are converted to the ground plane
@@ -16,6 +17,9 @@ Reported: the share of ``weaving`` runs (Section 6.3, at 12 m/s and at 18 m/s, s
 per run) flagged ``worrying`` within 15 s of the manoeuvre's start, its latency, and the lane-change
 events (runs of '2' / '7') and worrying alerts per vehicle-hour on ``normal_drive`` (ordinary lane
 changes, turns, stops at lights; no manoeuvre of interest). Last line: one JSON object.
+
+``--calibrate`` measures the default detectors' noise scales on normal traffic (:func:`calibrate`): the
+profile's ``error_inflation`` and the behaviour library's ``weave_*`` noise model.
 
 ``--limit`` measures what any linear detector can get from the smoothed track: one weaving truth (no
 abrupt change), many noise seeds; the mean smoothed lateral offset is the signal the track carries (the
@@ -201,6 +205,60 @@ def information_limit(n: int = 200, heading_rad: float = 0.3, conversion: str = 
     }
 
 
+def calibrate(n: int = 96, profile: str = "default", behaviours: str = "default", conversion: str = "ground",
+              duration_s: float = 300.0) -> dict:
+    """The noise scales of the default detectors on normal traffic through the chain (``--calibrate``).
+
+    On the samples whose whole window is ordinary driving in the truth (cruise / accelerate / decelerate: no
+    lane change, turn or stop): the std of the lateral step's z with inflation 1 (the profile's
+    ``error_inflation``, c, groundlink.maths.lateral) and the std of the joint weave z
+    (groundlink.maths.weave, before the gates) in units of the library's ``weave_sigma_m`` (1 when it is
+    calibrated); and the smoothed lateral error's std and its Gaussian correlation time fitted to the
+    autocorrelation at 2 s (``weave_correlation_s``).
+    """
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    from groundlink.behaviours import load_library
+    from groundlink.maths.lateral import lateral_steps
+    from groundlink.maths.weave import weave_evidence, weave_filter
+    from groundlink.profile import load_profile
+
+    lc = load_profile(profile).lane_change
+    fp = load_library(behaviours).features
+    half = lc.window_samples // 2
+    nw = 46
+    wf = weave_filter(nw, 0.5, fp.weave_sigma_m, fp.weave_correlation_s, fp.weave_period_s, fp.weave_gap_s,
+                      fp.weave_spread_s, fp.weave_change_s, fp.weave_post_s, fp.weave_blur_s)
+    truths, est = normal_runs(n, duration_s=duration_s, conversion=conversion)
+    zs, wz, lat = [], [], []
+    for i, tr in enumerate(truths):
+        x, P = est.states[i], est.covs[i]
+        lab = tr.labels[FIRST_STEP:]
+        bad = ~np.isin(lab, ["cruise", "accelerate", "decelerate"])
+        ev = lateral_steps(x[:, [0, 3]], P[:, [0, 3]][:, :, [0, 3]], half, lc.exclude_samples, lc.gap_samples,
+                           lc.side_samples, 1.0, lc.position_sigma_m, P[:, [1, 4]][:, :, [1, 4]],
+                           lc.error_correlation_s, 0.5)
+        badc = np.convolve(bad, np.ones(2 * half + 1), mode="same") > 0
+        zs.append(ev.z[~badc & np.isfinite(ev.z)])
+        win = sliding_window_view(x[:, [0, 3]], (nw, 2))[:, 0]
+        clean = ~sliding_window_view(bad, nw).any(axis=1)
+        wz.append(weave_evidence(win[clean], wf)[0])
+        err = x[:, [0, 3]] - tr.pos[FIRST_STEP:]
+        v = x[:, [1, 4]]
+        nv = np.stack([-v[:, 1], v[:, 0]], 1) / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-9)
+        e = np.where(bad, np.nan, np.einsum("kc,kc->k", err, nv))
+        lat.append(e)
+    z, w = np.concatenate(zs), np.concatenate(wz)
+    e = np.concatenate([a - np.nanmean(a) for a in lat])
+    ok = np.isfinite(e[:-4]) & np.isfinite(e[4:])
+    rho2 = float(np.mean(e[:-4][ok] * e[4:][ok]) / np.nanmean(e**2))
+    return {"runs": n, "conversion": conversion, "samples": int(z.size), "windows": int(w.size),
+            "step_z_std_c1": round(float(z.std()), 3), "weave_z_std": round(float(w.std()), 3),
+            "lateral_error_std_m": round(float(np.nanstd(e)), 3),
+            "lateral_autocorrelation_2s": round(rho2, 3),
+            "gaussian_correlation_s": round(2.0 / np.sqrt(-2.0 * np.log(rho2)), 2) if 0 < rho2 < 1 else None}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=40)
@@ -213,10 +271,15 @@ def main(argv=None) -> int:
                     help="detection to ground plane (bench.table1.ground_measurements); default: paper for "
                          "--profile paper, ground (the project's chain) otherwise")
     ap.add_argument("--limit", action="store_true", help="measure the information limit instead")
+    ap.add_argument("--calibrate", action="store_true",
+                    help="measure the detectors' noise scales on --normal runs of normal traffic instead")
     a = ap.parse_args(argv)
     conv = a.conversion or default_conversion(a.profile)
     if a.limit:
         print(json.dumps(information_limit(a.seeds, conversion=conv)))
+        return 0
+    if a.calibrate:
+        print(json.dumps(calibrate(a.normal, a.profile, a.behaviours, conv)))
         return 0
     ns = a.noise_scale
     out = {"noise_scale": ns, "conversion": conv,

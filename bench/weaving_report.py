@@ -10,8 +10,9 @@ track, recognise() and alerts. Three settings are shown side by side:
 
 - ``paper on truth``: the paper's profile and rules on the noise-free positions (what Figures 10-14
   show when the estimates are exact);
-- ``paper``: the paper's profile and rules on the smoothed fused track;
-- ``default``: the project's profile and rules on the smoothed fused track (states and covariances).
+- ``paper``: the paper's profile and rules on the smoothed fused track of the paper's chain (eq. 5);
+- ``default``: the project's profile and rules on the smoothed fused track of the project's chain
+  (detections conditioned on the ground, payload.maths.ground_constraint; states and covariances).
 
 Panels of ``weaving_seed{N}.png``: (a) the trajectory, the UAV1 ground-plane measurements and the
 smoothed estimate; (b) Figure 9: one moving window of N = 4 smoothed estimates (o) and its virtual
@@ -54,8 +55,10 @@ FIT_WINDOW_END_S = 33.0  # Figure 9's window: the end of the first lane change
 
 @dataclass(frozen=True)
 class WeavingRun:
-    """One seed: truth ``t_s`` (K,), ``pos`` (K, 2); UAV1 ground-plane measurements ``z1`` (K, 2); the
-    smoothed fused track (from the third sample, eq. 7's start)."""
+    """One seed: truth ``t_s`` (K,), ``pos`` (K, 2); UAV1 ground-plane measurements ``z1`` (K, 2, the paper's
+    eq. 5); the smoothed fused track of the project's chain (``track``: detections conditioned on the
+    ground, bench.recognition.CONVERSION) and of the paper's (``paper_track``: eq. 5), from the third
+    sample (eq. 7's start)."""
 
     seed: int
     speed_mps: float
@@ -63,22 +66,24 @@ class WeavingRun:
     pos: np.ndarray
     z1: np.ndarray
     track: SmoothedTrack
+    paper_track: SmoothedTrack
 
 
 def simulate(seed: int, speed_mps: float = 12.0) -> WeavingRun:
     """Truth, two UAVs' measurements, Kalman per UAV, CI, RTS (module docstring)."""
-    from bench.recognition import fused_tracks
+    from bench.recognition import CONVERSION, fused_tracks
     from bench.table1 import FIRST_STEP, ground_measurements
     from sitl.paper_series import measure
     from sitl.traffic.scenarios import uavs, weaving
 
     truth = weaving(seed, speed_mps=speed_mps)
-    x, P = fused_tracks([truth], [seed])
+    fused = fused_tracks([truth], [seed])
     z1, _ = ground_measurements([measure(truth, uavs(2)[0], np.random.default_rng([seed, 7919, 0]))])
     t = truth.t_s[FIRST_STEP:]
-    track = smooth_estimates(t, x[0, FIRST_STEP:], P[0, FIRST_STEP:])
+    tracks = {name: smooth_estimates(t, fused[conv][0][0, FIRST_STEP:], fused[conv][1][0, FIRST_STEP:])
+              for name, conv in CONVERSION.items()}
     return WeavingRun(seed, speed_mps, truth.t_s[FIRST_STEP:], truth.pos[FIRST_STEP:], z1[0, FIRST_STEP:],
-                      track)
+                      tracks["default"], tracks["paper"])
 
 
 @dataclass(frozen=True)
@@ -104,8 +109,9 @@ def analyse(run: WeavingRun,
             rec = recognise(run.t_s, run.pos, prof, lib)
             xy = run.pos
         else:
-            rec = recognise_track(run.track, prof, lib)
-            xy = run.track.xy
+            track = run.paper_track if name == "paper" else run.track
+            rec = recognise_track(track, prof, lib)
+            xy = track.xy
         alerts, _ = extract_alerts(f"weaver{run.seed}", run.t_s, xy, rec.raised)
         values = {r.name: rule_masks(lib, r, rec.symbols, None) for r in lib.rules
                   if all(c.kind != "feature" for c in r.when)}

@@ -19,6 +19,13 @@ Features (units in the name):
   before the window or a chord is shorter than half ``min_chord_m``): a U-turn or a three-point turn
   reverses within a few tens of metres of path (~180), driving round a block (90 deg turns a block,
   100+ m, apart) does not (at most ~90).
+- ``weave_z``: the joint weaving statistic of groundlink.maths.weave on the window's positions (the
+  generalised likelihood-ratio test of a whole weave, ending ``weave_post_s`` before the window's end, against
+  none; |z|, calibrated to unit std on normal traffic through the chain by ``weave_sigma_m``), 0 unless every
+  sample of the window moves faster than ``moving_speed_mps`` and heads within
+  ``weave_max_heading_dev_deg`` of the window's chord (no turn, no stop in it) and the weave explains the
+  window at least ``weave_rival_ratio`` times as well (|z|) as a single lane change does (an overtake's
+  return is one step, not a weave); the window is the rule's.
 - ``stop_duration_s``: how long the track has been stopped (speed below ``stop_speed_mps``) at sample k,
   not limited by the window.
 - ``stopped_s``: total time stopped within the window.
@@ -31,13 +38,17 @@ Features (units in the name):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
+
+from groundlink.maths.weave import WeaveFilter, step_filter, weave_evidence, weave_filter
 
 FEATURES = (
     "heading_change_deg",
     "turn_back_deg",
     "u_turn_deg",
+    "weave_z",
     "stop_duration_s",
     "stopped_s",
     "path_length_m",
@@ -57,6 +68,16 @@ class FeatureParams:
     min_chord_m: float = 10.0
     return_path_m: float = 300.0
     u_turn_path_m: float = 40.0
+    weave_sigma_m: float = 1.1
+    weave_correlation_s: float = 2.64
+    weave_period_s: float = 4.0
+    weave_gap_s: float = 3.5
+    weave_spread_s: float = 0.0
+    weave_change_s: float = 2.0
+    weave_blur_s: float = 1.7
+    weave_post_s: float = 0.5
+    weave_max_heading_dev_deg: float = 30.0
+    weave_rival_ratio: float = 0.8
 
 
 @dataclass(frozen=True)
@@ -129,6 +150,9 @@ def window_values(
         return np.where(ok, np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0))), 0.0)
     if name == "net_displacement_m":
         return np.hypot(*(xy[k] - xy[start]).T)
+    if name == "weave_z":
+        dt = float(np.median(np.diff(t))) if t.shape[0] > 1 else 0.5
+        return _weave_z(xy, vel, k, start, window, params, round(dt, 6))
     speed = np.hypot(vel[:, 0], vel[:, 1])
     if name == "heading_change_deg":
         psi = np.arctan2(vel[:, 1], vel[:, 0])
@@ -172,6 +196,39 @@ def window_values(
         return mean
     var = np.maximum((c2[k + 1] - c2[start]) / n - mean**2, 0.0)
     return np.sqrt(var)
+
+
+@lru_cache(maxsize=32)
+def _weave_filters(n: int, dt: float, p: FeatureParams) -> tuple[WeaveFilter, WeaveFilter]:
+    return (weave_filter(n, dt, p.weave_sigma_m, p.weave_correlation_s, p.weave_period_s, p.weave_gap_s,
+                         p.weave_spread_s, p.weave_change_s, p.weave_post_s, p.weave_blur_s),
+            step_filter(n, dt, p.weave_sigma_m, p.weave_correlation_s, p.weave_change_s, p.weave_blur_s))
+
+
+def _weave_z(xy: np.ndarray, vel: np.ndarray, k: np.ndarray, start: np.ndarray, window: int,
+             params: FeatureParams, dt: float = 0.5) -> np.ndarray:
+    """``weave_z`` (module docstring) of the windows ``start[i] .. k[i]`` (q,): positions and velocities
+    (K, 2); windows shorter than ``window`` (a track's start) give 0."""
+    out = np.zeros(k.shape[0])
+    full = k - window + 1 >= start
+    if not full.any():
+        return out
+    try:
+        filt, rival = _weave_filters(int(window), float(dt), params)
+    except ValueError:
+        return out  # the weave does not fit in this window
+    idx = k[full][:, None] - window + 1 + np.arange(window)[None, :]  # (q', n)
+    win, v = xy[idx], vel[idx]
+    z, _ = weave_evidence(win, filt)
+    z_step, _ = weave_evidence(win, rival)
+    q = max(window // 4, 1)
+    chord = win[:, -q:].mean(axis=1) - win[:, :q].mean(axis=1)
+    ang = np.arctan2(v[..., 1], v[..., 0]) - np.arctan2(chord[:, 1], chord[:, 0])[:, None]
+    dev = np.degrees(np.abs(np.angle(np.exp(1j * ang)))).max(axis=1)
+    slow = np.hypot(v[..., 0], v[..., 1]).min(axis=1) < params.moving_speed_mps
+    beats = np.abs(z) >= params.weave_rival_ratio * np.abs(z_step)
+    out[full] = np.where((dev <= params.weave_max_heading_dev_deg) & ~slow & beats, np.abs(z), 0.0)
+    return out
 
 
 def _u_turn_deg(xy: np.ndarray, speed: np.ndarray, step: np.ndarray, k: np.ndarray, start: np.ndarray,

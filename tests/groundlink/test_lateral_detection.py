@@ -4,8 +4,8 @@ Two UAVs on the paper's orbits measure the vehicle, Kalman per UAV, CI fusion, R
 (bench.lane_changes.estimate, the chain of bench.table1), then groundlink.recognition.recognise with
 the smoothed states and covariances and the default profile and library. ``noise_scale`` multiplies the
 paper's sensor standard deviations. At the paper's full noise the weave is near the information in the
-smoothed track (``python -m bench.lane_changes --limit``) and is not asserted; what is asserted there is
-that ordinary driving raises no worrying alert.
+smoothed track (``python -m bench.lane_changes --limit``; bench.recognition measures it over many seeds);
+what is asserted there is how rarely ordinary driving raises a worrying alert.
 """
 
 from __future__ import annotations
@@ -73,30 +73,46 @@ def test_weave_edges_have_the_right_directions_at_030_of_the_papers_noise():
     assert right_way >= 7
 
 
-@pytest.mark.parametrize("noise_scale", [1.0, 0.3])
 @pytest.mark.parametrize("speed", [12.0, 18.0])
-def test_straight_driving_raises_no_worrying_alert(speed, noise_scale):
-    _, est = weaving_runs(6, speed, first_seed=100, noise_scale=noise_scale, **NO_CHANGES)
-    spurious = 0
+def test_straight_driving_raises_no_worrying_alert_at_030_of_the_papers_noise(speed):
+    _, est = weaving_runs(6, speed, first_seed=100, noise_scale=0.3, **NO_CHANGES)
     for i in range(6):
         rec = _recognise(est, i)
         assert worrying_times(rec, est.t_s).size == 0
-        spurious += events(rec.modes, LEFT_LANE_CHANGE) + events(rec.modes, RIGHT_LANE_CHANGE)
-    # a lone spurious lane change may come from the paper's noise (~0.5 an hour on normal traffic,
-    # bench.lane_changes); none at 0.3 of it
-    assert spurious <= (1 if noise_scale == 1.0 else 0)
+        assert events(rec.modes, LEFT_LANE_CHANGE) + events(rec.modes, RIGHT_LANE_CHANGE) == 0
+
+
+def test_straight_driving_false_worrying_share_at_the_papers_noise():
+    """At the paper's noise a weave is ~4.2 std of the smoothed track's evidence (bench.lane_changes
+    --limit), so catching 95% of weaves (the joint test's threshold 2.4, groundlink.maths.weave) lets noise
+    alone raise a false worrying alert on some straight drives: 14-18% of 65 s drives, measured (seeds
+    100-139 and 2000-2039, both speeds). Asserted: at most a fifth of 80 drives, and the per-step
+    lane-change events stay rare."""
+    runs = 0
+    spurious = 0
+    for speed in (12.0, 18.0):
+        _, est = weaving_runs(40, speed, first_seed=100, **NO_CHANGES)
+        for i in range(40):
+            rec = _recognise(est, i)
+            runs += bool(worrying_times(rec, est.t_s).size)
+            spurious += events(rec.modes, LEFT_LANE_CHANGE) + events(rec.modes, RIGHT_LANE_CHANGE)
+    assert runs <= 16
+    assert spurious <= 24  # of 80 drives (~1.4 h): a spurious lane change every few minutes at most
 
 
 @pytest.mark.parametrize("noise_scale", [1.0, 0.3])
 def test_normal_traffic_raises_no_worrying_alert(noise_scale):
-    """Ordinary drives (overtakes: a lane change out and one back 10-20 s later, turns, stops)."""
+    """Ordinary drives (overtakes: a lane change out and one back 10-20 s later, turns, stops): none at 0.3
+    of the paper's noise; at the paper's noise the joint weave test's false alarms (~10 an hour of normal
+    traffic, bench.recognition) allow at most one of six 4-minute drives."""
     truths, est = normal_runs(6, first_seed=700, duration_s=240.0, noise_scale=noise_scale)
-    changes = 0
+    changes = alarmed = 0
     for i in range(6):
         rec = _recognise(est, i)
-        assert worrying_times(rec, est.t_s).size == 0
+        alarmed += bool(worrying_times(rec, est.t_s).size)
         lab = truths[i].labels
         changes += int(np.isin(lab, ["lane_change_left", "lane_change_right"]).any())
+    assert alarmed <= (1 if noise_scale == 1.0 else 0)
     assert changes >= 2  # the drives do hold ordinary lane changes
 
 
