@@ -134,6 +134,7 @@ class Counters:
 class _Pending:
     batch: wire.DetectionBatch
     arrived_s: float
+    waiting_since_s: float | None = None  # wall time the loop first found its pose not yet there
 
 
 def _summary(c: Counter[str]) -> str:
@@ -293,13 +294,7 @@ class PayloadApp:
 
     def step(self) -> None:
         """One pass: poll the link, take liveliness, peer tracks and detections, process due scans."""
-        assert self.link is not None
-        try:
-            self.link.poll()
-        except Exception as exc:  # a link fault must not stop tracking of what is queued
-            self.counters.errors["link"] += 1
-            if self._refusal_log_rate.ready("link_error"):
-                self.log.warning("MAVLink link error: %s", exc)
+        self._poll_link()
         self._watch_link()
         for ev in self.rx_alive.drain():
             self._on_alive(ev)
@@ -308,6 +303,16 @@ class PayloadApp:
         for sample in self.rx_detections.drain():
             self._on_detections(sample)
         self._process_pending()
+
+    def _poll_link(self) -> None:
+        """Read what the autopilot sent (pose into the pose buffer) and send what is due."""
+        assert self.link is not None
+        try:
+            self.link.poll()
+        except Exception as exc:  # a link fault must not stop tracking of what is queued
+            self.counters.errors["link"] += 1
+            if self._refusal_log_rate.ready("link_error"):
+                self.log.warning("MAVLink link error: %s", exc)
 
     # ------------------------------------------------------------------------------- inputs
 
@@ -418,9 +423,16 @@ class PayloadApp:
         while self._pending:
             p = self._pending[0]
             look = self.pose.lookup(p.batch.t_s)
+            if not look.ok[0] and look.reasons[0].endswith("_stale"):
+                # a long pass over a backlog of scans must not starve the pose: read what has arrived
+                self._poll_link()
+                look = self.pose.lookup(p.batch.t_s)
             if not look.ok[0]:
                 reason = look.reasons[0]
-                if reason.endswith("_stale") and self.wall() - p.arrived_s < max_wait:
+                now = self.wall()
+                if p.waiting_since_s is None:
+                    p.waiting_since_s = now  # its wait starts when the loop first finds it waiting
+                if reason.endswith("_stale") and now - p.waiting_since_s < max_wait:
                     return  # the pose for this time may still come: wait (keeps the scans in order)
                 self._pending.popleft()
                 self._no_pose(p.batch, reason)

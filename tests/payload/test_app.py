@@ -142,6 +142,19 @@ def test_scans_become_tracks_pose_loss_is_counted_told_and_recovers(app):
     assert "stale_pose=6[position_stale=6]" in app.status_line()
 
 
+def test_a_backlog_of_scans_polls_the_link_for_their_pose_before_giving_up(app, monkeypatch):
+    # two scans queued while the loop was busy for longer than pose.max_wait_s; their pose has reached
+    # the link's socket but was not read yet: the loop reads it (poll) instead of dropping them
+    key = keys.detections_key(SWARM, 1)
+    poses(app, 0.0, 5.0)
+    for t in (5.5, 6.0):
+        app._on_detections(Received(key, wire.encode(scan(t)), 0.0))
+    app.fake_wall.t += 1.0
+    monkeypatch.setattr(app.link, "poll", lambda: poses(app, 5.1, 6.5) or 0)
+    app._process_pending()
+    assert app.counters.scans == 2 and app.counters.stale_pose_batches == 0 and not app._pending
+
+
 def test_refusals_are_counted_by_reason_and_do_not_stop_tracking(app):
     key = keys.detections_key(SWARM, 1)
     poses(app, 0.0, 3.0)
