@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import os
 import re
-from collections import defaultdict
+from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -73,7 +73,7 @@ from tests.integration.procs import (
 )
 from tests.integration.scoring import Score, score_batches
 
-SPEEDUP = {"loss": 4.0, "delay": 10.0, "partition": 10.0}  # sim time / wall time, by test (module doc)
+SPEEDUP = {"loss": 4.0, "delay": 5.0, "partition": 5.0}  # sim time / wall time, by test (module doc)
 VEHICLES = 8
 ZENOH_PORT = 7447  # inside each UAV namespace (its own port space)
 MAVLINK_PORT = 14550  # the payload's udpin, on the UAV namespace's loopback
@@ -88,11 +88,17 @@ FUSED_ERROR_BOUND_M = 6.0  # mean |dx|, |dy| of fused tracks (measured figures: 
 # of track time). Measured 36-100 % of batches fused both (nearly every batch arrives in the end);
 # with the delay 80-100 % (2 s of track time late, a loaded machine's lag on top, against a 4 s time-out).
 FUSED_BOTH_MIN = {"loss": 0.25, "delay": 0.6}
+# share of fused batches holding every UAV still connected (partition test: 1 and 2 while 3 is cut off,
+# all three after the heal). Measured 100 % on a quiet machine, 79-100 % at a load average of 18 on two
+# cores (a starved payload's peer batches come later than the time-out).
+FUSED_ALL_MIN = 0.6
 RECOVER_S = 45.0  # traffic seconds from the heal to every UAV fusing all three again (test doc)
+CUT_WINDOW_S = 25.0  # traffic seconds of the partition scored (the heal waits for them)
 SETTLE_IDS_S = 10.0  # traffic seconds after the recovery before the one-id-per-vehicle check
 READY_TIMEOUT_S = 30.0
 GATE_M = 30.0  # track-vehicle pairing gate (tests.integration.scoring's default)
-pytestmark = pytest.mark.timeout(240)
+# together ~85 s wall on a quiet machine, ~125 s at a load average of 18: over make test's budget
+pytestmark = [pytest.mark.long, pytest.mark.timeout(300)]
 
 
 @pytest.fixture
@@ -142,6 +148,7 @@ class NsSwarm:
     delayed: list[TcpRelay] = field(default_factory=list)
     detections: Receiver | None = None
     newest_detection_s: float = -1.0
+    dropped: int = 0  # packets the hub's rules dropped, read at finish()
 
     def sim_time(self) -> float:
         """The emulator's traffic time now, as far as seen: the newest detection batch's (the sensor's
@@ -157,14 +164,16 @@ class NsSwarm:
         b = self.recorder.batches[(u, "fused")]
         return b[-1].t_s - self.offset_s if b else -1.0
 
-    def wait_traffic_time(self, t_s: float, timeout_s: float) -> float:
-        """Wait until every UAV published fused tracks of traffic time ``t_s``; :meth:`sim_time` then."""
+    def wait_traffic_time(self, t_s: float, timeout_s: float) -> tuple[float, float]:
+        """Wait until every UAV published fused tracks of traffic time ``t_s``; then (:meth:`sim_time`,
+        the oldest of the UAVs' newest fused times): every batch made so far is older than the first,
+        every payload has come at least as far as the second (a loaded machine keeps them apart)."""
         uavs = range(1, len(self.payloads) + 1)
         self.recorder.wait_for(lambda r: all(self.fused_time(u) >= t_s for u in uavs), timeout_s,
                                f"fused tracks of every UAV up to traffic time {t_s} s")
         now = self.sim_time()
         assert now >= t_s - 1.0, f"the emulator's detections not heard (newest at traffic time {now} s)"
-        return now
+        return now, min(self.fused_time(u) for u in uavs)
 
     def finish(self) -> None:
         """Wait for the emulator's end, close the recorder, lift the loss, stop the payloads cleanly.
@@ -176,6 +185,7 @@ class NsSwarm:
             self.recorder.pump()
         finally:
             self.recorder.close()
+        self.dropped = dropped_packets(self.rig.ruleset())
         self.rig.set_loss(0)
         for p in self.payloads:
             assert p.stop() == 0, p.tail()
@@ -344,9 +354,9 @@ def test_two_uavs_fuse_through_a_lossy_or_delayed_network(fault, rigs, procs, cl
                       loss_percent=LOSS_PERCENT if fault == "loss" else 0)
     run.finish()
     t_end = duration - 1.0
-    lines, checks = [f"{fault}: hub nft drops {dropped_packets(rig.ruleset())} packets"], []
+    lines, checks = [f"{fault}: hub nft drops {run.dropped} packets"], []
     if fault == "loss":
-        checks.append(("packets dropped by the loss rule", dropped_packets(rig.ruleset()) > 50))
+        checks.append((f"packets dropped by the loss rule {run.dropped}", run.dropped > 50))
     else:
         relayed = sum(r.bytes_relayed for r in run.delayed)
         lines.append(f"delay: {relayed} bytes relayed {DELAY_S} s late")
@@ -387,24 +397,26 @@ def test_two_uavs_fuse_through_a_lossy_or_delayed_network(fault, rigs, procs, cl
 
 def test_partition_keeps_local_tracks_then_heals_to_one_id_per_vehicle(rigs, procs, closers, tmp_path):
     duration = 130.0
-    t_cut_at, t_heal_at = 30.0, 70.0  # traffic seconds: 40 s cut off (> fusion.forget_after_s, 30 s)
+    t_cut_at, t_heal_at = 30.0, 70.0  # traffic seconds: >= 40 s cut off (> fusion.forget_after_s, 30 s)
     rig = rigs(3)
     run = start_swarm(rig, procs, closers, tmp_path, duration, SPEEDUP["partition"])
-    t_cut = run.wait_traffic_time(t_cut_at, 60.0)
+    t_cut, _ = run.wait_traffic_time(t_cut_at, 60.0)
     rig.partition([[1, 2], [3]])
-    t_heal = run.wait_traffic_time(t_heal_at, 60.0)
+    # a batch made before the cut (older than t_cut) counts no longer than PEER_TIMEOUT_S after it
+    cut_from = t_cut + PEER_TIMEOUT_S + 2.0
+    t_heal, reached = run.wait_traffic_time(max(t_heal_at, cut_from + CUT_WINDOW_S), 60.0)
     cut_drops = dropped_packets(rig.ruleset())
     rig.heal()
+    # batches kept back by the cut arrive after the heal: only times every payload had fused by then
+    cut_to = reached - 1.0
     run.finish()
     t_end = duration - 1.0
     b = run.recorder.batches
     off = run.offset_s
-    lines = [f"partition: cut at traffic {t_cut:.1f} s, healed at {t_heal:.1f} s"]
+    lines = [f"partition: cut at traffic {t_cut:.1f} s, healed at {t_heal:.1f} s "
+             f"(every payload past {reached:.1f} s)"]
     checks: list[tuple[str, bool]] = [(f"the cut dropped packets ({cut_drops})", cut_drops > 0)]
     # cut off: UAV 3 fuses its own tracks only, and still tracks every vehicle; 1 and 2 fuse without it
-    # a batch made before the cut reaches no further than PEER_TIMEOUT_S after it; one kept back by the
-    # cut arrives after the heal, where a payload a little behind may still fuse it at a time before it
-    cut_from, cut_to = t_cut + PEER_TIMEOUT_S + 2.0, t_heal - 4.0
     m3 = contributor_masks(b[(3, "fused")], off, cut_from, cut_to)
     alone = score_batches(b[(3, "fused")], run.traffic, off, cut_from, cut_to)
     local3 = [x for x in b[(3, "local")] if cut_from <= x.t_s - off <= cut_to]
@@ -432,7 +444,8 @@ def test_partition_keeps_local_tracks_then_heals_to_one_id_per_vehicle(rigs, pro
              sc.missed <= 0.05 * (sc.paired + sc.missed)),
             (f"uav{u} fused no track of uav3 while it was cut off: {sorted(set(masks))}",
              all(m & 0b100 == 0 for m in masks)),
-            (f"uav{u} fused 1 and 2 while 3 was cut off: {pair}/{len(masks)}", pair >= 0.8 * len(masks)),
+            (f"uav{u} fused 1 and 2 while 3 was cut off: {pair}/{len(masks)}",
+             pair >= FUSED_ALL_MIN * len(masks)),
         ]
     # healed: every UAV fuses all three again within RECOVER_S
     recovered = []
@@ -448,11 +461,12 @@ def test_partition_keeps_local_tracks_then_heals_to_one_id_per_vehicle(rigs, pro
         masks = contributor_masks(b[(u, "fused")], off, t_ids, t_end)
         full = sum(m == 0b111 for m in masks)
         sc = scores[u]
-        lines.append(f"after the heal: uav{u} all three in {full}/{len(masks)}, mean |dx|,|dy| "
+        lines.append(f"after the heal: uav{u} all three in {full}/{len(masks)} (masks "
+                     f"{dict(sorted(Counter(masks).items()))}), mean |dx|,|dy| "
                      f"{sc.mean_error().round(2).tolist()} m, missed {sc.missed}/{sc.paired + sc.missed}")
         checks += [
             (f"uav{u} fuses all three after the heal: {full}/{len(masks)}",
-             len(masks) > 0 and full >= 0.9 * len(masks)),
+             len(masks) > 0 and full >= FUSED_ALL_MIN * len(masks)),
             (f"uav{u} error after the heal {sc.mean_error()}",
              bool((sc.mean_error() < FUSED_ERROR_BOUND_M).all())),
         ]
