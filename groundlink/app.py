@@ -67,6 +67,7 @@ from payload import keys, wire
 from payload.adapters.sd_notify import Notifier
 from payload.adapters.zenoh_bus import PLAIN_WARNING, Bus
 from payload.config import set_flag_overrides
+from payload.security_events import process_reporter
 
 __all__ = ["Counters", "GroundLinkApp", "main", "setup_logging"]
 
@@ -224,6 +225,7 @@ class GroundLinkApp:
         self.bus = self.mavlink = None
         if self.record is not None:
             self.log.info("stopped: %s", self.status_line())
+            self.record.sync_security(force=True)
             self.record.close()
             self.record = None
         self.notifier.close()
@@ -240,6 +242,8 @@ class GroundLinkApp:
         while not self._stop.is_set():
             self.bus.wait(LOOP_WAIT_S)
             self.step()
+            if self.record is not None:
+                self.record.sync_security()  # security reports into the record (payload.security_events)
             now = self.wall()
             self._loop_max_s = max(self._loop_max_s, now - last)
             last = now
@@ -467,7 +471,7 @@ class GroundLinkApp:
             f"send_failures={al.send_failures if al else 0} resent={c.resent} roi={c.roi_sent} "
             f"links_up={sum(links.values())}/{len(links)} zenoh_queued={bus.get('queued', 0)} "
             f"zenoh_dropped={bus['dropped']} errors={_summary(c.errors)} "
-            f"loop_max_ms={1e3 * self._loop_max_s:.0f}"
+            f"loop_max_ms={1e3 * self._loop_max_s:.0f} security={process_reporter().totals()}"
         )
 
 

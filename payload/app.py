@@ -54,6 +54,7 @@ from payload.config import Config
 from payload.conversion import detections_to_ground
 from payload.logs import LOGGER_NAME
 from payload.pose_buffer import PoseBuffer
+from payload.security_events import process_reporter
 from payload.tracking.ids import UAV_SHIFT, TrackIdAllocator
 from payload.tracking.track_fusion import FusedTracks, TrackFusion
 from payload.tracking.tracker import Tracker, Tracks
@@ -617,7 +618,7 @@ class PayloadApp:
             f"peer_batches={c.peer_batches} peer_refused={_summary(c.refused_tracks)} "
             f"published_local={c.local_published} published_fused={c.fused_published} "
             f"zenoh_dropped={bus['dropped']} errors={_summary(c.errors)} "
-            f"loop_max_ms={1e3 * self._loop_max_s:.0f}"
+            f"loop_max_ms={1e3 * self._loop_max_s:.0f} security={process_reporter().totals()}"
         )
 
 
