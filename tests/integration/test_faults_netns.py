@@ -12,10 +12,12 @@ bridge, Zenoh over a TCP bridge): that traffic never crosses the hub, so only th
 degraded -- the sensor and the autopilot are on board. The recorder also hears the emulator's
 detections: their newest time is the simulation's time when a fault is switched (:meth:`NsSwarm.sim_time`).
 
-The simulation runs ``SPEEDUP`` times the wall clock; the waits are on the traffic time of recorded
-batches, never sleeps. A wall-clock fault is ``SPEEDUP`` times longer in message time: the 200 ms delay
-is 2 s of track time at 10x (harsher than the fault named), and a 30 % loss stream at 10x is ten times
-the real data rate, which TCP at that loss cannot carry -- the loss test runs at 4x.
+The simulation runs ``SPEEDUP`` times the wall clock (4x loss, 5x delay and partition); the waits are
+on the traffic time of recorded batches, never sleeps. A wall-clock fault is ``SPEEDUP`` times longer
+in message time: the 200 ms delay is 1 s of track time at 5x (harsher than the fault named); a sped-up
+stream is that many times the real data rate, which TCP at 30 % loss carries only in part at 10x
+(measured: 0-100 % of the batches fused both, the peer's batches late) -- hence 4x for the loss.
+Marked ``long``: the three take ~85 s wall on a quiet machine, ~125 s at a load average of 18.
 
 Must hold (figures measured on this machine, 2026-12-13, in the report lines each test prints):
 
@@ -25,12 +27,14 @@ Must hold (figures measured on this machine, 2026-12-13, in the report lines eac
   batch is delivered (>= 90 %; measured 100 %); the fused error stays below ``FUSED_ERROR_BOUND_M``
   (measured mean |dx|, |dy| 2.4-2.9 m with loss, 2.5-2.9 m with the delay, ~2 m clean); one global id
   per vehicle (below).
-- partition (UAV 3 cut off from 1 and 2 for 40 s of traffic time, longer than ``fusion.forget_after_s``,
-  then healed): from ``PEER_TIMEOUT_S`` + 2 s after the cut to 4 s before the heal, UAV 3's fused
-  batches hold its own tracks only and still every vehicle (measured 0 missed, 3.0/2.5 m), UAVs 1
-  and 2 fuse each other and never UAV 3's tracks; after the heal every UAV fuses all three again
-  within ``RECOVER_S`` (measured 4.5-28 traffic s = 0.5-2.8 wall s: TCP's retransmission time-out grew
-  during the cut) and no vehicle carries two global ids.
+- partition (UAV 3 cut off from 1 and 2 for >= 40 s of traffic time, longer than
+  ``fusion.forget_after_s``, then healed): from ``PEER_TIMEOUT_S`` + 2 s after the cut (the emulator's
+  time then) to the heal (the time every payload had fused by then; ``CUT_WINDOW_S`` at least), UAV
+  3's fused batches hold its own tracks only and still every vehicle (measured 0 missed, mean error
+  3.1/2.5 m), UAVs 1 and 2 never fuse UAV 3's tracks and fuse each other in ``FUSED_ALL_MIN`` of the
+  batches (measured 79-100 %); after the heal every UAV fuses all three again within ``RECOVER_S``
+  (measured 4.5-28 traffic s, 0.5-4 wall s: TCP's retransmission time-out grew during the cut, or the
+  Zenoh session's lease ran out and it reconnected) and no vehicle carries two global ids.
 
 One global id per vehicle, defined: from ``SETTLE_IDS_S`` after the recovery (loss, delay: from
 ``SETTLE_S``) to the end, at every time all UAVs published fused tracks, each truth vehicle is paired
