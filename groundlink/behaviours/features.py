@@ -24,8 +24,8 @@ Features (units in the name):
   none; |z|, calibrated to unit std on normal traffic through the chain by ``weave_sigma_m``), 0 unless every
   sample of the window moves faster than ``moving_speed_mps`` and heads within
   ``weave_max_heading_dev_deg`` of the window's chord (no turn, no stop in it) and the weave explains the
-  window at least ``weave_rival_ratio`` times as well (|z|) as a single lane change does (an overtake's
-  return is one step, not a weave); the window is the rule's.
+  window at least ``weave_rival_ratio`` times as well (|z|) as ordinary lane changes do (one lane change,
+  or one and its return: an overtake); the window is the rule's.
 - ``stop_duration_s``: how long the track has been stopped (speed below ``stop_speed_mps``) at sample k,
   not limited by the window.
 - ``stopped_s``: total time stopped within the window.
@@ -198,11 +198,16 @@ def window_values(
     return np.sqrt(var)
 
 
+RIVAL_CHANGES_S = (2.0, 4.0)
+"""Durations of the rival's ordinary lane changes (weave_z): an abrupt 2 s one and a 4 s one."""
+
+
 @lru_cache(maxsize=32)
 def _weave_filters(n: int, dt: float, p: FeatureParams) -> tuple[WeaveFilter, WeaveFilter]:
     return (weave_filter(n, dt, p.weave_sigma_m, p.weave_correlation_s, p.weave_period_s, p.weave_gap_s,
                          p.weave_spread_s, p.weave_change_s, p.weave_post_s, p.weave_blur_s),
-            step_filter(n, dt, p.weave_sigma_m, p.weave_correlation_s, p.weave_change_s, p.weave_blur_s))
+            step_filter(n, dt, p.weave_sigma_m, p.weave_correlation_s, RIVAL_CHANGES_S, p.weave_blur_s,
+                        pairs=True))
 
 
 def _weave_z(xy: np.ndarray, vel: np.ndarray, k: np.ndarray, start: np.ndarray, window: int,

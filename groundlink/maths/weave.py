@@ -19,9 +19,9 @@ unknown offset and tilt; ``sigma``, ``tau`` the smoothed estimate's lateral erro
 small white share keeping R well conditioned. The generalised least-squares estimate of ``A`` and its std
 give ``z = A / std(A)``; the GLR statistic for ``A != 0`` is ``z^2``. A few templates (``period_s`` and
 ``gap_s`` +- ``spread_s``) cover weaves a little quicker or slower; the largest |z| wins. A single lane
-change (an overtake's) also correlates with the weave: the rival hypothesis, one blurred step anywhere in
-the window (:func:`step_filter`), gives its own largest |z|; the caller asks the weave to beat it by a
-ratio (groundlink.behaviours.features ``weave_z``).
+change, or an overtake (a change and its return), also correlates with the weave: the rival hypotheses, one
+blurred step anywhere in the window or a pair of opposite ones (:func:`step_filter`), give their own
+largest |z|; the caller asks the weave to come near it (groundlink.behaviours.features ``weave_z``).
 
 References: S. M. Kay, *Fundamentals of Statistical Signal Processing, Vol. II: Detection Theory*, 1998,
 ch. 4 (linear model, correlated noise) and 7 (GLR, unknown amplitude and nuisance parameters).
@@ -103,22 +103,30 @@ def weave_filter(n: int, dt: float, sigma_m: float, correlation_s: float, period
     return gls_filter(np.array(temps), dt, sigma_m, correlation_s)
 
 
-def step_filter(n: int, dt: float, sigma_m: float, correlation_s: float, change_s: float = 2.0,
-                blur_s: float = 1.7, first: float = 0.25, last: float = 0.9) -> WeaveFilter:
-    """The rival: one lane change (a blurred minimum-jerk step) starting at every sample from ``first`` to
-    ``last`` of the window, same noise model (its largest |z| says how well a single lane change explains
-    the window)."""
+def step_filter(n: int, dt: float, sigma_m: float, correlation_s: float, change_s: float | tuple = 2.0,
+                blur_s: float = 1.7, first: float = 0.0, last: float = 0.9, pairs: bool = False,
+                min_pair_s: float = 2.0) -> WeaveFilter:
+    """The rival: one lane change (a blurred minimum-jerk step lasting each of ``change_s``) starting at
+    every sample from ``first`` to ``last`` of the window, and with ``pairs`` also a lane change and its
+    return (an overtake: opposite steps at least ``min_pair_s`` apart, both in that span); same noise model
+    (its largest |z| says how well ordinary lane changes explain the window)."""
     t = np.arange(n) * dt
-    h = min(dt, blur_s) / 10.0 if blur_s > 0 else dt
-    tf = np.arange(t[0] - 4 * blur_s - change_s, t[-1] + 4 * blur_s + h, h)
     temps = []
-    for j in range(int(first * n), int(last * n)):
-        fine = _min_jerk((tf - t[j]) / change_s)
-        if blur_s > 0:
-            g = np.exp(-0.5 * (np.arange(-4 * blur_s, 4 * blur_s + h, h) / blur_s) ** 2)
-            m = len(g)
-            fine = np.convolve(np.pad(fine, (m, m), mode="edge"), g / g.sum(), mode="same")[m:-m]
-        temps.append(np.interp(t, tf, fine))
+    for ch in np.atleast_1d(change_s):
+        h = min(dt, blur_s) / 10.0 if blur_s > 0 else dt
+        tf = np.arange(t[0] - 4 * blur_s - ch, t[-1] + 4 * blur_s + h, h)
+        steps = []
+        for j in range(int(first * n), int(last * n)):
+            fine = _min_jerk((tf - t[j]) / ch)
+            if blur_s > 0:
+                g = np.exp(-0.5 * (np.arange(-4 * blur_s, 4 * blur_s + h, h) / blur_s) ** 2)
+                m = len(g)
+                fine = np.convolve(np.pad(fine, (m, m), mode="edge"), g / g.sum(), mode="same")[m:-m]
+            steps.append(np.interp(t, tf, fine))
+        temps += steps
+        if pairs:
+            gap = max(int(round(min_pair_s / dt)), 1)
+            temps += [steps[a] - steps[b] for a in range(len(steps)) for b in range(a + gap, len(steps))]
     return gls_filter(np.array(temps), dt, sigma_m, correlation_s)
 
 
@@ -133,13 +141,13 @@ def gls_filter(templates: np.ndarray, dt: float, sigma_m: float, correlation_s: 
     tau = max(correlation_s, 1e-6)
     R = sigma_m**2 * ((1 - WHITE_SHARE) * np.exp(-0.5 * (d / tau) ** 2) + WHITE_SHARE * np.eye(n))
     Ri = np.linalg.inv(R)
-    rows, stds = [], []
-    for tpl in templates:
-        X = np.column_stack([np.ones(n), t - t.mean(), tpl])
-        M = np.linalg.inv(X.T @ Ri @ X)
-        rows.append((M @ X.T @ Ri)[2])
-        stds.append(np.sqrt(M[2, 2]))
-    return WeaveFilter(np.array(rows), np.array(stds), np.asarray(templates, float))
+    # GLS of the amplitude with the offset and tilt projected out (Frisch-Waugh): w = Ri_perp d / d' Ri_perp d
+    N = np.column_stack([np.ones(n), t - t.mean()])
+    Rp = Ri - Ri @ N @ np.linalg.solve(N.T @ Ri @ N, N.T @ Ri)
+    D = np.asarray(templates, float)
+    RD = D @ Rp  # (m, n)
+    info = np.einsum("mn,mn->m", RD, D)
+    return WeaveFilter(RD / info[:, None], 1.0 / np.sqrt(info), D)
 
 
 def lateral_offsets(windows: np.ndarray) -> np.ndarray:

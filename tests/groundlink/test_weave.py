@@ -181,3 +181,17 @@ def test_u_turn_deg_ignores_the_jitter_of_a_standstill():
     xy = xy + np.where((speed > 0)[:, None], 0.0, rng.normal(0.0, 1.0, (K, 2)))  # a stop's noisy estimates
     vel = np.column_stack([speed, np.zeros(K)]) + np.where((speed > 0)[:, None], 0.0, 1.5)  # ~1.5 m/s noise
     assert compute("u_turn_deg", Kinematics(t, xy, vel), 60, load_library("default").features).max() < 60
+
+
+def test_an_overtake_is_explained_better_by_the_pair_rival():
+    t = DT * np.arange(N)
+    u1, u2 = np.clip((t - 8.0) / 4.0, 0, 1), np.clip((t - 16.0) / 4.0, 0, 1)
+    lateral = 3.5 * (u1**3 * (10 - 15 * u1 + 6 * u1**2) - u2**3 * (10 - 15 * u2 + 6 * u2**2))
+    xy = _track(lateral)
+    z_w, _ = weave_evidence(xy[None], weave_filter(N, DT, 1.1, 2.64, post_s=0.5))
+    single = step_filter(N, DT, 1.1, 2.64, (2.0, 4.0))
+    pairs = step_filter(N, DT, 1.1, 2.64, (2.0, 4.0), pairs=True)
+    assert pairs.weights.shape[0] > single.weights.shape[0]
+    z_p, _ = weave_evidence(xy[None], pairs)
+    assert abs(z_p[0]) > 0.8 * abs(weave_evidence(xy[None], single)[0][0])
+    assert abs(z_p[0]) > 1.25 * abs(z_w[0])  # the joint test's rival ratio 0.8 refuses it
