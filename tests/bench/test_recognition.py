@@ -55,3 +55,21 @@ def test_tiny_run_prints_a_table_and_the_json_contract_last(capsys):
         assert d["latency_s"] is None or 0.0 <= d["latency_s"] <= 15.0
     # ERRATA 11: the paper's approximate '4742' rule fires on ordinary driving, the default's does not
     assert last["paper"]["false_alarms_per_hour"] > last["default"]["false_alarms_per_hour"]
+    # each setting on its own chain: eq. 5 for the paper's, the ground constraint for the project's
+    assert last["paper"]["conversion"] == "paper" and last["default"]["conversion"] == "ground"
+    assert recognition.CONVERSION == {"paper": "paper", "default": "ground"}
+
+
+def test_fused_tracks_differ_by_conversion_only_in_the_measurement_model():
+    from sitl.traffic.scenarios import weaving
+
+    truth = weaving(0)
+    out = recognition.fused_tracks([truth], [0])
+    assert set(out) == {"paper", "ground"}
+    (xp, Pp), (xg, Pg) = out["paper"], out["ground"]
+    k = slice(recognition.FIRST_STEP, None)
+    # the ground constraint shrinks the fused position covariance at every step
+    tr_p = Pp[0, k][:, [0, 3], [0, 3]].sum(axis=1)
+    tr_g = Pg[0, k][:, [0, 3], [0, 3]].sum(axis=1)
+    assert (tr_g < tr_p).all()
+    assert abs(xg[0, k][:, [0, 3]] - truth.pos[k]).mean() < abs(xp[0, k][:, [0, 3]] - truth.pos[k]).mean()
