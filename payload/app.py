@@ -192,6 +192,7 @@ class PayloadApp:
         self._alive: set[int] = set()
         self._pending: deque[_Pending] = deque()
         self._last_scan_s: float | None = None
+        self._newest_detection_s: float | None = None  # newest scan time taken in (used or not)
         self._last_fusion_s: float | None = None
         self._pose_ok: bool | None = None
         self._stale_since_ok = 0
@@ -365,7 +366,9 @@ class PayloadApp:
             bad = int(msg.track_id[np.argmax(owner != msg.uav_id)])
             self._refuse_tracks("foreign_track_id", f"uav {msg.uav_id} publishes track id {bad:#x}")
             return
-        ref = max((t for t in (self._last_fusion_s, self._last_scan_s,
+        # our time: the newest scan taken in, whether or not its pose let it be used (scans dropped for
+        # want of a pose must not make every peer batch look ahead of us, and refused)
+        ref = max((t for t in (self._last_fusion_s, self._last_scan_s, self._newest_detection_s,
                                self._pending[-1].batch.t_s if self._pending else None) if t is not None),
                   default=None)
         if ref is not None and msg.t_s > ref + PEER_AHEAD_S + self.config.fusion.fusion.peer_timeout_s:
@@ -415,6 +418,8 @@ class PayloadApp:
             return
         self.counters.detection_batches += 1
         self.counters.detections += len(msg)
+        if self._newest_detection_s is None or msg.t_s > self._newest_detection_s:
+            self._newest_detection_s = msg.t_s
         self._pending.insert(i, _Pending(msg, self.wall()))  # in time order (late arrivals slot in)
 
     # ------------------------------------------------------------------------------- scans

@@ -303,3 +303,17 @@ def test_peer_batches_are_ordered_and_spoofed_ones_refused(app):
     deliver(app, key, wire.encode(_peer_batch(2.5, track_uav=1)))  # uav 2 claiming uav 1's ids
     assert dict(app.counters.refused_tracks) == {"duplicate_time": 1, "time_ahead": 1, "foreign_track_id": 1}
     assert app.counters.peer_batches == 3
+
+
+def test_scans_without_a_pose_still_keep_our_time_for_the_peers(app):
+    # the pose stops at 1 s; our scans go on to 30 s unused: a peer's batch at 29 s is in time, not ahead
+    key = keys.tracks_key(SWARM, 2, "local")
+    poses(app, 0.0, 1.0)
+    deliver(app, keys.detections_key(SWARM, 1), wire.encode(scan(1.0)))
+    for t in np.arange(1.5, 30.01, 0.5):
+        deliver(app, keys.detections_key(SWARM, 1), wire.encode(scan(float(t))))
+        app.fake_wall.t += 1.0
+        app._process_pending()
+    assert app.counters.stale_pose_batches > 50 and app.counters.scans == 1
+    deliver(app, key, wire.encode(_peer_batch(29.0)))
+    assert dict(app.counters.refused_tracks) == {} and app.counters.peer_batches == 1
