@@ -4,30 +4,35 @@ vehicles, and after the restart both UAVs fuse again under the same ids (issue 7
 
 Real processes as in flight (tests.integration.procs): ``groundwatch-sitl run --scenario town`` with
 two emulated UAVs, their sensors, and two ``groundwatch-payload`` processes (UDP MAVLink, Zenoh peers
-on loopback, scouting off). This test records every track batch on Zenoh. Payload 2 is killed with
-SIGKILL and started again with the same configuration and state directory after the unit's
-``RestartSec=`` (systemd/groundwatch-payload.service, ``Restart=on-failure``: a SIGKILL is a failure);
-then killed twice in a row at once (a restart storm: killed right after READY, started again without
-waiting). What must hold, checked against the truth sitl recorded (tests.integration.scoring):
+on loopback, scouting off). This test records every track batch on Zenoh. One payload (the victim,
+below) is killed with SIGKILL and started again with the same configuration and state directory
+after the unit's ``RestartSec=`` (systemd/groundwatch-payload.service, ``Restart=on-failure``: a
+SIGKILL is a failure); then killed twice in a row at once (a restart storm: killed right after
+READY, started again without waiting). What must hold, checked against the truth sitl recorded
+(tests.integration.scoring):
 
-- the boot counter in the state directory (payload.adapters.boot_counter) is 0, 1, ... one per start,
-  and the process says so (``track ids: uav 2, boot N``);
+- each start has a new boot number, later than the one before (payload.adapters.boot_counter: serial
+  order), the process says which (``track ids: uav U, boot N``) and its state directory keeps it;
 - every local track id the restarted process publishes carries its new boot (payload.tracking.ids)
   and is none of the ids seen on Zenoh before it started (local and fused, both UAVs); so is every
   fused id it publishes under its own UAV number (its fused ids under the peer's number are the
   peer's live local ids: the same vehicle keeping its global id, as it must);
-- while payload 2 is down, payload 1's fused picture keeps every vehicle under the id it had;
+- while the victim is down, the survivor's fused picture keeps every vehicle under the id it had;
 - within ``AGREE_WITHIN_S`` of traffic time after the restarted payload's READY both UAVs fuse each
-  other's tracks again and publish the same fused ids (the same set at >= 90 % of common times), and
-  each vehicle keeps the fused id it had before the kill.
+  other's tracks again and publish the same fused ids (the same ids of the vehicles checked in >= 90 %
+  of uav 1's batches, each against uav 2's nearest in time, within 0.3 s), and each vehicle keeps the
+  fused id it had before the kill.
 
-The same with payload 1 killed (the UAV whose local ids name the vehicles, being the smaller ids) is
-``long`` and an expected failure (strict): after its restart the survivor keeps the pre-kill ids it
-inherited while the restarted one names every vehicle after the survivor's tracks, a lasting
-disagreement (payload.tracking.track_fusion failure mode (a), not limited in time).
+Which UAV is killed matters: a vehicle's fused id is the local id of the UAV whose track of it began
+first (payload.tracking.track_fusion, tenure), and that varies with the processes' timing. The test in
+``make test`` kills the UAV that named the fewer vehicles and checks agreement on the survivor's; the
+same with the UAV that named the more killed, checked on the victim's vehicles, is ``long`` and an
+expected failure (strict): after its restart the survivor keeps the pre-kill ids it inherited while
+the restarted one names each of those vehicles after the survivor's tracks, a lasting disagreement
+(track_fusion's failure mode (a), not limited in time).
 
-The state directory lost or unwritable (the boot counter's fallbacks) is tested on the counter itself
-at the end of the module: each fallback can hand out a boot already used (expected failures, strict).
+The state directory lost, torn or unwritable is tested on the counter itself at the end of the module:
+a start is refused or gets a boot no earlier start had.
 """
 
 from __future__ import annotations
@@ -106,6 +111,11 @@ def _boot_file(state: Path) -> int:
     return int((state / boot_counter.FILE_NAME).read_text())
 
 
+def _boot_of(proc, uav: int, since: int = 0) -> int:
+    """The boot number the process logged at its start."""
+    return int(proc.wait_line(rf"track ids: uav {uav}, boot (\d+) ", READY_TIMEOUT_S, since=since).group(1))
+
+
 def _mask(batches) -> int:
     """The contributor bits of ``batches`` together (payload.keys: bit u - 1 for UAV u)."""
     if not batches:
@@ -113,10 +123,19 @@ def _mask(batches) -> int:
     return int(np.bitwise_or.reduce(np.concatenate([b.contributors for b in batches]), initial=0))
 
 
-def _kill_and_restart(procs, tmp_path, victim: int, storm: bool) -> list[tuple[str, bool]]:
-    """The run of the module doc with payload ``victim`` killed (and, with ``storm``, the storm);
-    returns the checks (what, passed), printing them and the figures."""
-    v, s = victim, 3 - victim  # the victim and the survivor (uav ids)
+def _namers(batches) -> dict[int, int]:
+    """uav -> how many of the fused ids in ``batches`` are that UAV's local ids (it named the vehicle)."""
+    ids = np.array(sorted(_ids(batches)), np.uint64)
+    uav, _, _ = split_track_id(ids)
+    return {u: int((uav == u).sum()) for u in (1, 2)}
+
+
+def _kill_and_restart(procs, tmp_path, kill: str, storm: bool) -> list[tuple[str, bool]]:
+    """The run of the module doc (and, with ``storm``, the storm); ``kill``: ``"other"`` kills the UAV
+    whose local ids name the fewer vehicles, ``"namer"`` the one that names the more (which UAV's track
+    ids become a vehicle's fused id depends on whose track of it began first: track_fusion's tenure).
+    The agreement after the restart is checked on the vehicles the survivor (``other``) or the victim
+    (``namer``) named. Returns the checks (what, passed), printing them and the figures."""
     restart_s = _restart_delay_s()
     swarm = f"rst{os.getpid() % 100000}"
     udp_base = free_udp_base(2)
@@ -130,10 +149,10 @@ def _kill_and_restart(procs, tmp_path, victim: int, storm: bool) -> list[tuple[s
         )
         cmds.append(payload_cmd(cfg))
     payloads = [procs.start(f"payload{i + 1}", cmds[i]) for i in range(2)]
-    for i, p in enumerate(payloads):
-        p.wait_line(rf"track ids: uav {i + 1}, boot 0 \(", READY_TIMEOUT_S)
+    boots = [[_boot_of(p, i + 1)] for i, p in enumerate(payloads)]  # per UAV, one per start
+    for p in payloads:
         p.wait_line(r"READY uav=\d", READY_TIMEOUT_S)
-    assert [_boot_file(s) for s in states] == [0, 0]
+    assert [_boot_file(st) for st in states] == [b[0] for b in boots]
     recorder = TrackRecorder(swarm, eps)
     record = tmp_path / "record"
     lines: list[str] = []
@@ -153,24 +172,31 @@ def _kill_and_restart(procs, tmp_path, victim: int, storm: bool) -> list[tuple[s
             return b[-1].t_s - offset if b else -1.0
 
         recorder.wait_for(
-            lambda r: fused_t(s) >= KILL_AT_S and fused_t(v) >= KILL_AT_S - 5.0
-            and _mask(r.batches[(s, "fused")][-10:]) == 0b11,
+            lambda r: fused_t(1) >= KILL_AT_S and fused_t(2) >= KILL_AT_S - 5.0
+            and all(_mask(r.batches[(u, "fused")][-10:]) == 0b11 for u in (1, 2)),
             60.0, "both UAVs fusing up to the kill time",
         )
+        named = _namers(recorder.batches[(1, "fused")][-10:])
+        v = (1 if named[1] < named[2] else 2) if kill == "other" else (1 if named[1] >= named[2] else 2)
+        s = 3 - v  # the victim and the survivor (uav ids)
+        lines.append(f"fused ids named after uav 1's / uav 2's tracks: {named[1]}/{named[2]}: uav {v} killed")
         # --- kill -9 the victim; systemd starts it again RestartSec later, same config and state
         mark1 = payloads[s - 1].mark()
         payloads[v - 1].kill()
         assert payloads[v - 1].popen.returncode == -9
         t_kill = fused_t(s)
         payloads[s - 1].wait_line(rf"peer uav {v} left", 20.0, since=mark1)
+        recorder.pump()
+        t_left = fused_t(s) + 1.5  # the survivor's fused tracks from here on have no part of the victim's
         time.sleep(restart_s)  # systemd's RestartSec= (the restart policy, not a readiness wait)
         before = _snapshot(recorder)
         pv = procs.start(f"payload{v}-restart1", cmds[v - 1])
-        pv.wait_line(rf"track ids: uav {v}, boot 1 \(", READY_TIMEOUT_S)
+        boots[v - 1].append(_boot_of(pv, v))
         pv.wait_line(rf"READY uav={v}", READY_TIMEOUT_S)
         recorder.pump()
         t_ready = fused_t(s)
-        assert _boot_file(states[v - 1]) == 1 and _boot_file(states[s - 1]) == 0
+        pv1, mark_s = pv, payloads[s - 1].mark()
+        assert _boot_file(states[v - 1]) == boots[v - 1][-1] and _boot_file(states[s - 1]) == boots[s - 1][0]
         # both UAVs fuse again: each one's fused tracks carry both UAVs' contributions
         recorder.wait_for(
             lambda r: fused_t(s) >= t_ready + AGREE_WITHIN_S + AGREE_FOR_S
@@ -181,14 +207,14 @@ def _kill_and_restart(procs, tmp_path, victim: int, storm: bool) -> list[tuple[s
 
         # --- a restart storm: killed right after READY, started again at once, twice
         storm_marks = []
-        for boot in (2, 3) if storm else ():
+        for k in (2, 3) if storm else ():
             pv.kill()
             storm_marks.append(_snapshot(recorder))
-            pv = procs.start(f"payload{v}-restart{boot}", cmds[v - 1])
-            pv.wait_line(rf"track ids: uav {v}, boot {boot} \(", READY_TIMEOUT_S)
+            pv = procs.start(f"payload{v}-restart{k}", cmds[v - 1])
+            boots[v - 1].append(_boot_of(pv, v))
             pv.wait_line(rf"READY uav={v}", READY_TIMEOUT_S)
         if storm:
-            assert _boot_file(states[v - 1]) == 3
+            assert _boot_file(states[v - 1]) == boots[v - 1][-1]
             recorder.wait_for(
                 lambda r: sum(len(b) for b in _since(r, storm_marks[-1], (v, "local"))) >= 20
                 and _mask(_since(r, storm_marks[-1], (s, "fused"))[-10:]) == 0b11,
@@ -202,9 +228,13 @@ def _kill_and_restart(procs, tmp_path, victim: int, storm: bool) -> list[tuple[s
     sitl.stop()
 
     checks: list[tuple[str, bool]] = []
+    bv = boots[v - 1]
+    later = all(boot_counter.later_boot(a, b) == b != a for a, b in zip(bv, bv[1:], strict=False))
+    checks.append((f"uav {v} boots {bv}: each later than the one before", later))
+    lines.append(f"boot numbers of uav {v}: {bv}, of uav {s}: {boots[s - 1]}")
     # --- ids: the restarted process's local ids carry its boot and were never seen before
-    epochs = [(1, before, storm_marks[0] if storm else None)]
-    epochs += [(3, storm_marks[-1], None)] if storm else []
+    epochs = [(bv[1], before, storm_marks[0] if storm else None)]
+    epochs += [(bv[3], storm_marks[-1], None)] if storm else []
     for boot, mark_at, mark_end in epochs:
         seen = set().union(*(_ids(recorder.batches[k][: mark_at.get(k, 0)]) for k in recorder.batches))
         local = _since(recorder, mark_at, (v, "local"))
@@ -225,33 +255,52 @@ def _kill_and_restart(procs, tmp_path, victim: int, storm: bool) -> list[tuple[s
     # --- the survivor kept its vehicles while the victim was down
     fs = recorder.batches[(s, "fused")]
     pre = score_batches(fs, traffic, offset, SETTLE_S, t_kill)
-    outage = score_batches(fs[: before[(s, "fused")]], traffic, offset, t_kill + 3.0, t_ready)
-    out_batches = [b for b in fs[: before[(s, "fused")]] if b.t_s - offset > t_kill + 3.0]
+    outage = score_batches(fs[: before[(s, "fused")]], traffic, offset, t_left, t_ready)
+    out_batches = [b for b in fs[: before[(s, "fused")]] if b.t_s - offset > t_left]
     alone = 1 << (s - 1)
     checks.append((f"outage: payload {s} fused alone {bin(_mask(out_batches))}", _mask(out_batches) == alone))
     d_pre, d_out = pre.dominant_ids(), outage.dominant_ids()
-    kept = [v for v in d_out if v in d_pre and d_out[v] == d_pre[v]]
+    kept = [veh for veh in d_out if veh in d_pre and d_out[veh] == d_pre[veh]]
     checks.append((f"outage: vehicles keeping their fused id {len(kept)}/{len(d_out)}",
                    len(d_out) >= 3 and len(kept) == len(d_out)))
     present = outage.paired + outage.missed
     checks.append((f"outage: missed {outage.missed}/{present}", outage.missed <= 0.05 * present))
 
-    # --- after the restart: the same fused ids on both UAVs, the same as before the kill
+    # --- after the restart: the same fused ids on both UAVs, the same as before the kill, for the
+    # vehicles the survivor ("other") or the victim ("namer") named
+    namer = s if kill == "other" else v
+    subset = {veh for veh, i in d_pre.items() if i >> UAV_SHIFT == namer}
+    ids_of = frozenset(d_pre[veh] for veh in subset)
+    checks.append((f"vehicles named by uav {namer} before the kill: {len(subset)}", len(subset) >= 3))
     t0, t1 = t_ready + AGREE_WITHIN_S, t_ready + AGREE_WITHIN_S + AGREE_FOR_S
-    by_t = [{round(b.t_s, 3): frozenset(b.track_id.tolist())
+    by_t = [{round(b.t_s, 3): frozenset(b.track_id.tolist()) & ids_of
              for b in recorder.batches[(u, "fused")][before.get((u, "fused"), 0): after1[(u, "fused")]]
              if t0 <= b.t_s - offset <= t1} for u in (1, 2)]
-    common = sorted(set(by_t[0]) & set(by_t[1]))
-    same = sum(by_t[0][t] == by_t[1][t] for t in common)
-    checks.append((f"after: same fused ids at {same}/{len(common)} common times",
+    # each of uav 1's batches against uav 2's nearest in time (the UAVs fuse at their own scan times)
+    t2 = np.array(sorted(by_t[1]))
+    common = []
+    for t in sorted(by_t[0]):
+        near = float(t2[np.argmin(np.abs(t2 - t))]) if t2.size else np.inf
+        if abs(near - t) <= 0.3:
+            common.append((t, near))
+    same = sum(by_t[0][ta] == by_t[1][tb] for ta, tb in common)
+    checks.append((f"after: same fused ids at {same}/{len(common)} times (within 0.3 s)",
                    len(common) >= 10 and same >= 0.9 * len(common)))
     d_after = [score_batches(recorder.batches[(u, "fused")][: after1[(u, "fused")]], traffic, offset, t0, t1)
                .dominant_ids() for u in (1, 2)]
-    agree = [v for v in d_after[0] if d_after[1].get(v) == d_after[0][v]]
+    d_after = [{veh: i for veh, i in d.items() if veh in subset} for d in d_after]
+    agree = [veh for veh in d_after[0] if d_after[1].get(veh) == d_after[0][veh]]
+    if len(agree) < len(d_after[0]):  # what each process said while it went wrong
+        said = ((f"restarted uav {v}", pv1, 0), (f"survivor uav {s}", payloads[s - 1], mark_s))
+        for who, proc, since in said:
+            status = [ln for ln in proc.lines[since:] if "status: " in ln][:8]
+            lines += [f"{who}: {ln[:60]} ... {ln[ln.find('tracks_local'):][:120]}" for ln in status]
+    lines.append("after: dominant fused ids by vehicle (uav 1 / uav 2): " + ", ".join(
+        f"{veh} {d_after[0][veh]:#x}/{d_after[1].get(veh, 0):#x}" for veh in sorted(d_after[0])))
     checks.append((f"after: vehicles with one fused id on both UAVs {len(agree)}/{len(d_after[0])}",
                    len(d_after[0]) >= 3 and len(agree) == len(d_after[0])))
-    same_as_pre = [v for v in agree if d_pre.get(v) == d_after[0][v]]
-    in_both = [v for v in agree if v in d_pre]
+    same_as_pre = [veh for veh in agree if d_pre.get(veh) == d_after[0][veh]]
+    in_both = [veh for veh in agree if veh in d_pre]
     checks.append((f"after: vehicles keeping their pre-kill id {len(same_as_pre)}/{len(in_both)}",
                    len(same_as_pre) == len(in_both)))
     lines.append(
@@ -265,20 +314,20 @@ def _kill_and_restart(procs, tmp_path, victim: int, storm: bool) -> list[tuple[s
 
 
 def test_payload_killed_restarted_and_stormed_keeps_ids_unique_and_fuses_again(procs, tmp_path):
-    checks = _kill_and_restart(procs, tmp_path, victim=2, storm=True)
+    checks = _kill_and_restart(procs, tmp_path, kill="other", storm=True)
     failed = [what for what, ok in checks if not ok]
     assert not failed, failed
 
 
 @pytest.mark.long
 @pytest.mark.xfail(strict=True, reason=(
-    "payload.tracking.track_fusion failure mode (a), lasting: after the UAV whose ids named the vehicles "
-    "(uav 1, the smaller ids) restarts, the survivor keeps the inherited pre-kill ids (uav 1 boot 0) and "
-    "the restarted UAV, with no label memory, names every cluster after uav 2's tracks: every vehicle has "
-    "two fused ids in the swarm for as long as it is tracked (measured 0/8 vehicles agreeing)"))
+    "payload.tracking.track_fusion failure mode (a), lasting: after the UAV whose track ids named the "
+    "vehicles restarts, the survivor keeps the inherited pre-kill ids and the restarted UAV, with no "
+    "label memory, names every cluster after the survivor's tracks: each such vehicle has two fused ids "
+    "in the swarm for as long as it is tracked (measured: 0/8 vehicles agreeing, 0/41 batches alike)"))
 def test_payload_that_named_the_vehicles_killed_and_restarted(procs, tmp_path):
-    """As the storm test, the other UAV killed: the one whose local ids are the vehicles' fused ids."""
-    checks = _kill_and_restart(procs, tmp_path, victim=1, storm=False)
+    """As the storm test (no storm), the other UAV killed: the one whose track ids name the vehicles."""
+    checks = _kill_and_restart(procs, tmp_path, kill="namer", storm=False)
     failed = [what for what, ok in checks if not ok]
     assert not failed, failed
 
@@ -350,7 +399,8 @@ def _unwritable_after_file(tmp_path, monkeypatch):
     blocker = tmp_path / "not-a-directory"
     blocker.write_text("")
 
-    def clock_fallback():  # the directory unusable now; the wall clock's seconds modulo 2**16 land on 2
+    def clock_fallback():  # the directory unusable now, at a wall-clock time whose seconds modulo 2**16
+        # (the fallback before 7ce7f3e) land on a boot the counter had handed out
         monkeypatch.setattr(boot_counter.time, "time", lambda: 65536.0 * 27_421 + 2.5)
         return boot_counter.next_boot(blocker / "state")
 
