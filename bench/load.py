@@ -351,6 +351,7 @@ def run(args: argparse.Namespace, work: Path) -> dict:
         deadline = time.monotonic() + duration / args.speedup + args.ready_timeout + 60.0
         warm: Sample | None = None
         warm_stale: dict[str, int] = {}
+        warm_scans: dict[str, int] = {}
         last_progress = time.monotonic()
         latest: Sample | None = None
         while sitl.running():
@@ -366,6 +367,7 @@ def run(args: argparse.Namespace, work: Path) -> dict:
             if warm is None and sim >= args.warmup_s:
                 warm = _sample(children, procs)
                 warm_stale = {p: counters.get(p, "stale_pose", final=False) for p in payloads}
+                warm_scans = {p: counters.get(p, "scans", final=False) for p in payloads}
                 _say(f"warm-up done at sim {sim:.0f} s: rss MB "
                      + ", ".join(f"{p} {warm.rss_mb[p]:.0f}" for p in procs))
             now = time.monotonic()
@@ -384,6 +386,7 @@ def run(args: argparse.Namespace, work: Path) -> dict:
                      + f" | tracks {counters.get(payloads[0], 'tracks_fused', final=False)}"
                      f" | groundlink lag {lag} sim s, queued {queued} | alerts {len(listener.alerts)}")
         end = _sample(children, procs, latest)
+        scans = {p: counters.get(p, "scans", final=False) - warm_scans.get(p, 0) for p in payloads}
         if warm is None:
             raise ChildError(f"the run ended before the warm-up of {args.warmup_s} sim s")
         if sitl.popen.returncode != 0:
@@ -425,8 +428,13 @@ def run(args: argparse.Namespace, work: Path) -> dict:
             keep.mkdir(parents=True, exist_ok=True)
             for c in children.children:
                 (keep / f"{c.name}.log").write_text("\n".join(c.lines) + "\n")
-    return summarise(args, counters, listener, warm, end, payloads, warm_stale, gl_behind, gl_lag_s,
-                     drain_wall)
+    r = summarise(args, counters, listener, warm, end, payloads, warm_stale, gl_behind, gl_lag_s, drain_wall)
+    # CPU per scan used: a figure that does not shrink when scans are dropped or the loop lags
+    r["scans_measured_by_payload"] = scans
+    r["cpu_ms_per_scan_by_payload"] = {
+        p: round(1e3 * (end.cpu_s[p] - warm.cpu_s[p]) / scans[p], 1) if scans[p] > 0 else None
+        for p in payloads}
+    return r
 
 
 def summarise(args, counters: Counters, listener: Listener, warm: Sample, end: Sample, payloads: list[str],
@@ -531,6 +539,9 @@ def _table(r: dict) -> None:
         if p == "groundlink":
             rs, re_ = r["groundlink_rss_mb"]
         print(f"{p:<12} {v:>9.3f} {v / r['speedup']:>7.3f} {rs!s:>11} {re_!s:>10}")
+    per_scan = r["cpu_ms_per_scan_by_payload"]
+    print("payload CPU ms per scan used: " + ", ".join(
+        f"{p} {v} ({r['scans_measured_by_payload'][p]} scans)" for p, v in per_scan.items()))
     print(f"alerts: {r['alerts_zenoh']} on Zenoh ({r['alerts_console']} at the console), latency p50 "
           f"{r['p50_latency_ms']} ms, p99 {r['p99_latency_ms']} ms (of it: the chain waited p50 "
           f"{r['p50_waited_msg_s']} message s for newer scans; p99 {r['p99_after_newest_detection_ms']} ms "
