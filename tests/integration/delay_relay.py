@@ -195,6 +195,11 @@ class UdpBridge:
         self._thread = threading.Thread(target=self._run, name="udp-bridge", daemon=True)
         self._thread.start()
 
+    @property
+    def address(self) -> tuple[str, int]:
+        """(host, port) the bridge receives on (port 0 at construction: the one the system chose)."""
+        return self._a.getsockname()
+
     def _run(self) -> None:
         while not self._stop.is_set() and time.monotonic() < self._deadline:
             try:
