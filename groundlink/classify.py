@@ -183,14 +183,34 @@ def _rows(reader):
         yield row
 
 
+MAX_LINE_CHARS = 1 << 20  # a tracks CSV line is ~100 characters; a longer one is a file of another kind
+
+
+def _bounded_lines(f, source: str):
+    """The lines of an open text file, refusing (InputError) one longer than MAX_LINE_CHARS without
+    reading it whole: a binary file or a device (/dev/zero) given as the input has no line ends."""
+    n = 0
+    while True:
+        line = f.readline(MAX_LINE_CHARS)
+        if not line:
+            return
+        n += 1
+        if len(line) >= MAX_LINE_CHARS and not line.endswith(("\n", "\r")):
+            raise InputError(f"{source}:{n}: a line longer than {MAX_LINE_CHARS} characters: "
+                             "not a tracks CSV")
+        yield line
+
+
 def read_tracks(lines, source: str = "<input>") -> tuple[Table, list[Refusal], int]:
     """Parse the CSV text lines (an open file or a list of strings).
 
     Returns:
         (accepted rows, refusals in line order, number of data rows seen).
     Raises:
-        InputError: no header, or a required column missing.
+        InputError: no header, a required column missing, or (a file) a line over MAX_LINE_CHARS.
     """
+    if hasattr(lines, "readline"):
+        lines = _bounded_lines(lines, source)
     reader = csv.reader(lines)
     rows = _rows(reader)
     header = None

@@ -289,17 +289,34 @@ def test_cli_refuses_bad_rows_of_a_bom_crlf_non_utf8_file_and_classifies_the_res
     assert len(out.read_bytes().splitlines()) > 50
 
 
+def test_a_file_without_line_ends_is_refused_without_reading_it_whole():
+    text = io.StringIO("track_id,t,x,y\na,0,1,2\n" + "7" * (classify.MAX_LINE_CHARS + 10), newline="")
+    with pytest.raises(classify.InputError, match="in.csv:3: a line longer than"):
+        classify.read_tracks(text, "in.csv")
+
+
 @pytest.mark.parametrize(("content", "extra", "fragment"), [
     (b"", (), "empty file"),
     (b"\x00\xff\x13garbage\x89PNG\r\n\x1a\n", (), "lacks track_id"),
     (b"track_id,t,x,y\na,0,0,0\n", ("--period", "0.01"), "bridges more than 200 periods"),
     (b"track_id,t,x,y\na,0,0,0\n", ("--period", "nan"), "--period=nan"),
+    (b"track_id,t,x,y\na,0,0,0\n", ("--profile", "BAD_TOML"), "bad.toml:1: not UTF-8 text (byte 0xff)"),
+    (b"track_id,t,x,y\na,0,0,0\n", ("--behaviours", "/dev/zero"), "/dev/zero: larger than 1048576 bytes"),
 ])
 def test_cli_stops_on_a_bad_file_or_option_with_exit_2_and_one_line(tmp_path, content, extra, fragment):
     src = tmp_path / "in.csv"
     src.write_bytes(content)
+    extra = tuple(str(tmp_path / "bad.toml") if a == "BAD_TOML" else a for a in extra)
+    (tmp_path / "bad.toml").write_bytes(b'name = "\xff"\n')
     proc, out, _ = _cli(tmp_path, src, *extra)
     err = proc.stderr.decode("utf-8")
     assert proc.returncode == 2 and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1 and fragment in err
     assert not out.exists()
+
+
+def test_cli_refuses_a_device_as_input_without_reading_it_for_ever(tmp_path):
+    proc, out, _ = _cli(tmp_path, Path("/dev/zero"))
+    err = proc.stderr.decode("utf-8")
+    assert proc.returncode == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert "/dev/zero:1: a line longer than" in err and not out.exists()
