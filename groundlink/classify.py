@@ -14,8 +14,8 @@ reason), and the rest are kept: a wrong number of fields, an empty track_id or o
 text, a t, x, y or covariance value that is not a finite number, a std <= 0 or a covariance that is not
 positive definite, a row less than half a period after the previous row of its track (a duplicate), a
 row the CSV reader refuses (a field over its size limit). A UTF-8 byte-order mark and CRLF line ends are
-accepted. A header without the required columns, an unreadable file or a bad profile or library stops
-the run (exit 2).
+accepted. A header without the required columns, an unreadable file, a line over 1 MiB (a binary file,
+a device) or a bad profile or library stops the run (exit 2).
 
 Timing (groundlink.chain.grid_segments). Rows are put on the nominal grid (``--period``, 0.5 s); jitter
 up to a quarter period is absorbed by the filter, a drifting clock re-anchors the grid; gaps up to
