@@ -24,9 +24,9 @@ Must hold (figures measured on this machine, 2026-12-13, in the report lines eac
 - loss (30 % each way on every UAV-to-UAV packet), delay (200 ms each way): every UAV keeps its whole
   own picture (missed <= 5 %); the fused picture is still formed (``FUSED_BOTH_MIN`` of the batches hold
   both UAVs' tracks; measured: loss 36-100 %, TCP back-off stalls; delay 80-100 %); nearly every peer
-  batch is delivered (>= 90 %; measured 100 %); the fused error stays below ``FUSED_ERROR_BOUND_M``
-  (measured mean |dx|, |dy| 2.4-2.9 m with loss, 2.5-2.9 m with the delay, ~2 m clean); one global id
-  per vehicle (below).
+  batch reaches the payload (>= 90 %, in time or late; measured 100 %); the fused error stays below
+  ``FUSED_ERROR_BOUND_M`` (measured mean |dx|, |dy| 2.4-2.9 m with loss, 2.5-2.9 m with the delay,
+  ~2 m clean); one global id per vehicle (below).
 - partition (UAV 3 cut off from 1 and 2 for >= 40 s of traffic time, longer than
   ``fusion.forget_after_s``, then healed): from ``PEER_TIMEOUT_S`` + 2 s after the cut (the emulator's
   time then) to the heal (the time every payload had fused by then; ``CUT_WINDOW_S`` at least), UAV
@@ -377,7 +377,9 @@ def test_two_uavs_fuse_through_a_lossy_or_delayed_network(fault, rigs, procs, cl
         fused_both = [x for x in fused if int(np.bitwise_or.reduce(x.contributors, initial=0)) == 0b11]
         err_both = score_batches(fused_both, run.traffic, run.offset_s, SETTLE_S, t_end).mean_error()
         peer = 3 - u
-        got = status_count(run.payloads[u - 1], "peer_batches")
+        # reached the payload: kept, or refused as older than the batches it keeps (a burst after a stall)
+        me = run.payloads[u - 1]
+        got = status_count(me, "peer_batches") + status_count(me, "peer_refused")
         sent = status_count(run.payloads[peer - 1], "published_local")
         lines.append(f"{fault}: uav{u} fused: mean |dx|,|dy| {err.round(2).tolist()} m (batches fusing both "
                      f"{err_both.round(2).tolist()} m), both UAVs in {both}/{len(masks)} batches, missed "
