@@ -16,9 +16,19 @@ The kill moment is drawn from a seeded numpy Generator and measured from a signa
 - ``start``: a seeded 0-0.6 s after the process was spawned (opening the record, starting up).
 
 After every kill (the process reaped, its exit -9 checked): the record opens, passes
-``PRAGMA integrity_check``, holds one run per start, its alert seqs are 1..N without a gap, and every
+``PRAGMA integrity_check``, holds a run for every start that said READY (and none for more starts
+than there were), its alert seqs are 1..N without a gap, and every
 alert heard so far (Zenoh: seq, track, behaviour, text; GCS: text) is in it. Must be true (issue 7,
-Faults 3): nothing said is missing from the record, whenever the ground link dies.
+Faults 3): nothing said is missing from the record, whenever the ground link dies. At the end, the
+converse: every alert the record marks sent was heard by the GCS.
+
+``long`` (``make test-long``): 50 starts took 72 s on a lightly loaded 2-core machine and 187-224 s
+under the shared load (load average 8-12; each start imports numpy/scipy/zenoh: 1-3 s). No shorter
+variant runs in ``make test``: 10 kills cost 40-65 s there and add little to
+tests/integration/test_groundlink_e2e.py (a kill -9 of the real process mid-run, heard <= record,
+restart) and tests/groundlink/test_record.py (10 random kills of a record writer). What only this
+loop reaches -- a kill between an alert's commit and its mark-sent, then its re-send by the next
+start -- happens in a few kills of 50 (4 in one run).
 """
 
 from __future__ import annotations
@@ -41,7 +51,7 @@ from tests.integration import fused_feed as feed
 from tests.integration.procs import VENV_BIN, ProcGroup, free_tcp_port, loopback
 
 SWARM = "glkill"
-ITERATIONS = 50  # make test-long; make test runs 10
+ITERATIONS = 50
 SEED = 20261213
 STAGGER_S = 4.0  # message seconds between two weaving vehicles' starts
 PACE_S = 0.015  # wall seconds between published 0.5 s steps (~33x the message clock)
@@ -250,9 +260,7 @@ def _kill_loop(procs, cmd, feeder, gcs, db, iterations: int, seed: int) -> str:
             f"heard per run {per_run}; {time.monotonic() - wall0:.1f} s")
 
 
-@pytest.mark.parametrize(
-    "iterations", [10, pytest.param(ITERATIONS, marks=pytest.mark.long)], ids=lambda n: f"{n}x"
-)
-def test_groundlink_killed_at_random_moments_keeps_every_alert_it_sent(rig, iterations):
+@pytest.mark.long
+def test_groundlink_killed_at_random_moments_keeps_every_alert_it_sent(rig):
     procs, cmd, feeder, gcs, db = rig
-    print(_kill_loop(procs, cmd, feeder, gcs, db, iterations, SEED + iterations))
+    print(_kill_loop(procs, cmd, feeder, gcs, db, ITERATIONS, SEED))
