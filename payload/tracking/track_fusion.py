@@ -25,8 +25,8 @@ latest batch of each UAV (its own included) and gets one fused track per vehicle
 
    - every member track remembers the global id (its *label*) of the cluster it was last in, and
      every global id in use remembers since when it names a cluster (its *tenure*), stamped with
-     the batch time of its originator (the member track whose own id it is) when it began, so that
-     UAVs that hear each other a message late stamp it alike;
+     the birth time of its originator (the member track whose own id it is: its batch time less its
+     ``age_s``), so that UAVs that hear each other's tracks late, or first fused alone, stamp it alike;
    - a cluster's candidates are the labels its members carry that are *inherited* (the originator is
      in no current cluster) or *owned* (the originator is in this cluster), and the own ids of its
      *naming* members (a member that carries its own id or is new to this fusion; a never-used id's
@@ -46,7 +46,7 @@ latest batch of each UAV (its own included) and gets one fused track per vehicle
 **Agreement between UAVs.** Everything above is a deterministic function of the inputs and of the
 label memory, in which the order the batches are handed in plays no part: two UAVs that fused the
 same sequence of batch sets compute identical clusters, estimates and ids. UAVs see each other's
-tracks a message late, so their memories differ; the tenures are stamped with batch times, which
+tracks a message late, so their memories differ; the tenures are stamped with track births, which
 are the same on every UAV, so the UAVs converge on the id that began first (tests measure > 97 %
 agreement with one-scan-old peer batches). Failure modes: (a) a UAV that starts late has no memory: a
 cluster whose id is inherited (its originator gone before the UAV started) is named after its
@@ -270,7 +270,8 @@ class TrackFusion:
             cx, cP = self._optimal(cx, cP, mc, mu, mi, preds)
 
         # 4. global ids
-        labels = self._assign_labels(n_clusters, mc, mu, mi, t_s, {u: batches[u][0] for u in active})
+        births = self._births(active, batches, tracks_by_uav)
+        labels = self._assign_labels(n_clusters, mc, mu, mi, t_s, births)
         rank = np.argsort(labels, kind="stable")
         inv = np.empty(n_clusters, np.int64)
         inv[rank] = np.arange(n_clusters)
@@ -379,8 +380,22 @@ class TrackFusion:
             cx[cl], cP[cl] = r.mean, r.cov
         return cx, cP
 
+    @staticmethod
+    def _births(active: list[int], batches, tracks_by_uav: Mapping[int, TrackSource]) -> dict[int, float]:
+        """Each active track's birth time, ``t_batch - age_s``: the same on every UAV however late it
+        heard the track (the batch time alone when a batch has no usable ``age_s``)."""
+        out: dict[int, float] = {}
+        for u in active:
+            tb, ids = batches[u][0], batches[u][1]
+            age = getattr(tracks_by_uav[u], "age_s", None)
+            age = None if age is None else np.asarray(age, dtype=float)
+            if age is None or age.shape != ids.shape or not (np.isfinite(age) & (age >= 0.0)).all():
+                age = np.zeros(ids.shape)
+            out.update(zip(ids.tolist(), (tb - age).tolist(), strict=True))
+        return out
+
     def _assign_labels(
-        self, n: int, mc: np.ndarray, mu: np.ndarray, mi: np.ndarray, t_s: float, t_batch: Mapping[int, float]
+        self, n: int, mc: np.ndarray, mu: np.ndarray, mi: np.ndarray, t_s: float, births: Mapping[int, float]
     ) -> np.ndarray:
         """The global id of each of the n clusters (module doc, step 4); updates the label memory."""
         mem, since = self._labels, self._label_since
@@ -388,7 +403,7 @@ class TrackFusion:
         for cl, u, i in zip(mc.tolist(), mu.tolist(), mi.tolist(), strict=True):
             members[cl].append((u, i))  # sorted by uav within a cluster (mc, mu order)
         where = {i: cl for cl, ms in enumerate(members) for _, i in ms}  # local id -> its cluster
-        born = {i: float(t_batch[u]) for ms in members for u, i in ms}  # its batch time, alike on all UAVs
+        born = {i: float(births[i]) for ms in members for _, i in ms}  # its birth, alike on all UAVs
         label: list[int | None] = [None] * n
         taken: set[int] = set()
         # clusters in the order of their smallest member key; each takes its longest-carried candidate

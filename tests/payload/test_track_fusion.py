@@ -379,3 +379,23 @@ def test_asynchronous_uavs_mostly_agree_on_ids():
                     agree += ma[i] == mb[i]
     assert total > 1500
     assert agree / total > 0.97
+
+
+def test_uavs_that_first_fused_alone_agree_once_they_hear_each_other():
+    """Each UAV fuses its own track alone first (the peer's batch not there yet), then both batches:
+    the tenures come from the tracks' births (t_s - age_s), the same on both, so they agree at once."""
+    from types import SimpleNamespace
+
+    P = np.diag([4.0, 1.0, 1.0, 4.0, 1.0, 1.0])[None]
+
+    def batch(uav: int, t: float):
+        x = np.array([[10.0 * t + 0.5 * uav, 10.0, 0.0, 0.5 * uav, 0.0, 0.0]])
+        return SimpleNamespace(t_s=t, track_id=make_track_id(uav, 0, np.array([1])), state=x,
+                               covariance=P.copy(), age_s=np.array([t]))
+
+    ids = {}
+    for me in (1, 2):
+        f = TrackFusion()
+        f.step(0.0, {me: batch(me, 0.0)})
+        ids[me] = [int(f.step(t, {1: batch(1, t), 2: batch(2, t)}).track_id[0]) for t in (0.5, 1.0, 1.5)]
+    assert ids[1] == ids[2] == [int(make_track_id(1, 0, 1))] * 3
