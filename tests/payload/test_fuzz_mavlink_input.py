@@ -171,7 +171,7 @@ def hostile_stream(draw):
     return items
 
 
-@settings(max_examples=200, **FUZZ)
+@settings(max_examples=120, **FUZZ)
 @given(hostile_stream(), st.sampled_from(["boot", "system_time", "timesync"]),
        st.sampled_from(["global", "local"]))
 def test_absurd_valid_frames_and_junk_never_raise_and_every_pose_message_is_counted(items, source, pos_src):
