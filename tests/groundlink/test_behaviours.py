@@ -80,14 +80,31 @@ def test_paper_exact_4742_misses_the_variant_the_approximate_rule_catches():
 # ------------------------------------------------------------------ the project's rules on mode strings
 
 
-def test_default_weaving_counts_lane_change_events_both_ways():
+def test_default_weaving_is_the_joint_test_of_the_positions_not_a_count_of_mode_symbols():
     lane = "4" * 6
     three = lane + "2222" + lane + "7777" + lane + "2222" + lane  # three events in 17 s, both ways
-    assert ("weaving", "worrying") in raised_names(DEFAULT, three)
-    overtake = lane + "7777" + "4" * 12 + "2222" + lane  # out and back: two events
-    assert ("weaving", "worrying") not in raised_names(DEFAULT, overtake)
-    same_way = lane + "2222" + lane + "2222" + lane + "2222" + lane  # three lefts: drifting across lanes
-    assert ("weaving", "worrying") not in raised_names(DEFAULT, same_way)
+    # on a straight 10 m/s path the mode string alone raises no weaving (the paper's rule would)
+    assert ("weaving", "worrying") not in raised_names(DEFAULT, three)
+    assert ("weaving", "worrying") in raised_names(PAPER, "4" * 10 + "2227" + "4" * 20)
+    rule = next(r for r in DEFAULT.rules if r.name == "weaving")
+    assert rule.level == "worrying" and [c.feature for c in rule.when] == ["weave_z"]
+    # the weave in the positions (left 3.5 m and back 4 s later, right 3.5 s after that and back)
+    n = 100
+    t = DT * np.arange(n)
+    lateral = np.zeros(n)
+    for sign, at in ((1, 30.0), (-1, 34.0), (-1, 37.5), (1, 41.5)):
+        u = np.clip((t - at) / 2.0, 0.0, 1.0)
+        lateral += sign * 3.5 * u**3 * (10 - 15 * u + 6 * u**2)
+    g = np.exp(-0.5 * (np.arange(-7, 8) * DT / 1.7) ** 2)
+    lateral = np.convolve(np.pad(lateral, 7, mode="edge"), g / g.sum(), mode="valid")  # the smoother's blur
+    u, nrm = np.array([np.cos(0.3), np.sin(0.3)]), np.array([-np.sin(0.3), np.cos(0.3)])
+    xy = 12.0 * t[:, None] * u + lateral[:, None] * nrm
+    kin = Kinematics(t, xy, np.gradient(xy, DT, axis=0))
+    per = evaluate(DEFAULT, modes_of("4" * n), kin)
+    when = [t[k] for k, p in enumerate(per) if any(r.name == "weaving" for r in p)]
+    assert when and 41.5 <= min(when) <= 46.0  # once the weave is complete
+    straight = path(np.full(n, 12.0), np.zeros(n))
+    assert ("weaving", "worrying") not in raised_names(DEFAULT, "4" * n, straight)
 
 
 def test_default_4742_catches_the_paper_cases_and_the_abrupt_one_not_steady_driving():

@@ -43,11 +43,11 @@ def test_default_chain_flags_weaving_and_not_normal_driving_at_low_noise():
     trn = road_truth(tn, rng.uniform(5, 20, n), lane_changes=normal, heading_rad=rng.uniform(0, 2 * np.pi, n))
     en = smoothed_estimate(trn, 0.7, rng)
     alarms = [_worrying(recognise(tn, en.xy[i], "default", "default", en.state[i], en.cov)) for i in range(n)]
-    # the mode-string rules raise nothing; the joint weave test (weave_z: template and noise model of the
+    # the default's weaving is the joint weave test (weave_z: template and noise model of the
     # project's chain at the paper's noise, groundlink.maths.weave) sees this test smoother's response to a
     # 5 s lane change at 19 m/s as a ~2.7 m wiggle in 2 of the 10 drives (the real chain at 0.3 of the
     # paper's noise raises nothing: tests/groundlink/test_lateral_detection.py)
-    assert all(a <= {"weaving-joint"} for a in alarms)
+    assert all(a <= {"weaving"} for a in alarms)
     assert sum(bool(a) for a in alarms) <= 2
 
 
