@@ -61,6 +61,7 @@ def test_service_is_notify_with_watchdog_and_restart(unit):
     assert one(unit, "Service.Type") == "notify"
     assert int(one(unit, "Service.WatchdogSec")) > 0
     assert one(unit, "Service.Restart") == "on-failure"
+    assert one(unit, "Service.RestartPreventExitStatus") == "2"  # the CLI exits 2 on a refused config
     assert one(unit, "Service.ExecStart") == EXEC_START
 
 
