@@ -31,7 +31,9 @@ of a lane change sits on the samples of the change itself):
 
 Speed does not enter: the statistic is a displacement, so the same thresholds hold at 5 and at 20 m/s.
 The limit is the information in the positions: at the paper's fused-estimate errors (~1.5 m, correlated
-over ~3 s) a single 3.5 m lane change is near the noise for any detector (bench.lane_changes --limit).
+over ~3 s) a single 3.5 m lane change is near the noise for any detector (bench.lane_changes --limit); with
+the detections conditioned on the ground (the project's chain) each lane change of a weave is ~2.8 std, the
+whole weave ~4.2: the default library tests the weave jointly (groundlink.maths.weave).
 
 Reference: the step (edge) detector as a difference of window means, J. Canny, "A computational approach
 to edge detection", IEEE PAMI 8(6), 1986; significance of a linear statistic in correlated Gaussian
