@@ -38,6 +38,15 @@ What is measured:
   fused one) is reported, and the run waits up to ``--drain-s`` wall seconds for it to clear.
 
 Progress goes to stderr; a table and, last, one JSON object to stdout.
+
+Measured (2026-12-13, 2 cores shared with other work, load average 9-18; ``--vehicles 1000
+--sim-minutes 10 --speedup 2``): each payload 0.21-0.24 of a core at x2, i.e. 0.11-0.12 per
+real-time second (53-61 ms of CPU per 1,000-vehicle scan, about half of it track fusion); RSS
+214-238 MB after the warm-up and 217-225 MB at the end (before payload.adapters.heap: 224-229 ->
+241-270 MB, stepping up after backlogs). The ground link does not keep up with 3 x 1,000 tracks at
+2 Hz x 2 (it processed 542 of 3,527 fused batches; ~480 sim s behind at the end), so the alert
+latency is its backlog: p99 275 s. Drops: scans without a pose and peer batches refused as
+time_ahead or time_backwards after multi-second stalls of a payload's loop on the overloaded machine.
 """
 
 from __future__ import annotations
