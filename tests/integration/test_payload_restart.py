@@ -183,12 +183,17 @@ def _kill_and_restart(procs, tmp_path, kill: str, storm: bool) -> list[tuple[str
         # --- kill -9 the victim; systemd starts it again RestartSec later, same config and state
         mark1 = payloads[s - 1].mark()
         payloads[v - 1].kill()
+        died = time.monotonic()
         assert payloads[v - 1].popen.returncode == -9
         t_kill = fused_t(s)
         payloads[s - 1].wait_line(rf"peer uav {v} left", 20.0, since=mark1)
-        recorder.pump()
-        t_left = fused_t(s) + 1.5  # the survivor's fused tracks from here on have no part of the victim's
-        time.sleep(restart_s)  # systemd's RestartSec= (the restart policy, not a readiness wait)
+        # the survivor's fused tracks after its first status line fusing alone have no part of the
+        # victim's (its batches are dropped when it leaves); t_last is that line's latest scan
+        alone_line = payloads[s - 1].wait_line(rf"status: .* t_last=([\d.]+) .* fusing=\[{s}\] ", 20.0,
+                                               since=mark1)
+        t_left = float(alone_line.group(1)) - offset + 1.0
+        # systemd's RestartSec= after the death (the restart policy, not a readiness wait)
+        time.sleep(max(0.0, restart_s - (time.monotonic() - died)))
         before = _snapshot(recorder)
         pv = procs.start(f"payload{v}-restart1", cmds[v - 1])
         boots[v - 1].append(_boot_of(pv, v))
