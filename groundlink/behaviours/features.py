@@ -241,6 +241,8 @@ def _u_turn_deg(xy: np.ndarray, speed: np.ndarray, step: np.ndarray, k: np.ndarr
     """``u_turn_deg`` (module docstring) of the windows ``start[i] .. k[i]`` (q,), from positions (K, 2),
     speeds (K,) and the steps into each sample (K,)."""
     K = xy.shape[0]
+    if K == 0 or k.size == 0:
+        return np.zeros(k.shape)
     fast = speed >= params.moving_speed_mps  # a standstill's estimated speed (~1-2 m/s) would add jitter
     moving = np.concatenate([[False], fast[1:] & fast[:-1]])
     s = np.cumsum(np.where(moving, step, 0.0)) + 1e-9 * np.arange(K)  # strictly increasing path, m

@@ -371,8 +371,6 @@ def test_a_profile_of_any_valid_values_is_a_profile():
     assert parse_profile(to_toml(data), "p.toml") == profile_from_dict(data, "", "p.toml")
 
 
-@pytest.mark.xfail(strict=True, reason="groundlink.behaviours.features._u_turn_deg on an empty track: "
-                   "np.interp raises 'array of sample points is empty' (not this helper's file; reported)")
 def test_a_u_turn_rule_evaluates_an_empty_track():
     lib = parse_library(RULE + 'when = [{ feature = "u_turn_deg", min = 1 }]\n')
     empty = Kinematics(np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))
