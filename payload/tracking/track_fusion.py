@@ -42,15 +42,32 @@ latest batch of each UAV (its own included) and gets one fused track per vehicle
    its partner holding the id; a restarted peer's new tracks join and take the id); ids are unique at
    every step (an owned id is a candidate only where its originator is). Labels of members not seen
    for ``forget_after_s`` are forgotten, and a global id unused for ``LABEL_GAP_S`` loses its tenure.
+   Tenures are compared to the microsecond.
+5. **Hints from the peers' fused tracks.** A UAV also hears its peers' fused batches (``hints``; each
+   fused track's ``age_s`` is ``t_s`` less its id's tenure, :attr:`FusedTracks.since_s`). Each recent
+   one (within ``peer_timeout_s``, predicted to ``t_s``) is paired with the clusters by global nearest
+   neighbour in the association gate (cost ``d^2``), against all clusters so that a peer's track goes
+   to the vehicle it is nearest. A cluster whose members are all new to this fusion or carry their own
+   ids (no member carries a label from memory that is not its own) adds the peer's global id to its
+   candidates, with the peer's tenure, unless that id is the own id of a track in another cluster or a
+   candidate of another cluster; the choice is then step 4's (longest tenure). So a hint never
+   replaces a label a cluster carries from memory, never takes an id whose originator is live
+   elsewhere, and moves a cluster only to an id carried longer than its own: a UAV that has the
+   memory never changes for a UAV that has not, and two UAVs cannot pass a label back and forth (an
+   adopted id is carried from memory afterwards and takes no more hints).
 
 **Agreement between UAVs.** Everything above is a deterministic function of the inputs and of the
 label memory, in which the order the batches are handed in plays no part: two UAVs that fused the
 same sequence of batch sets compute identical clusters, estimates and ids. UAVs see each other's
 tracks a message late, so their memories differ; the tenures are stamped with track births, which
 are the same on every UAV, so the UAVs converge on the id that began first (tests measure > 97 %
-agreement with one-scan-old peer batches). Failure modes: (a) a UAV that starts late has no memory: a
-cluster whose id is inherited (its originator gone before the UAV started) is named after its
-smallest member there, and the UAVs disagree on it while it lasts; (b) a pair of tracks near the edge
+agreement with one-scan-old peer batches). Failure modes: (a) a UAV that starts late (or restarts)
+has no memory: a cluster whose id is inherited (its originator gone before the UAV started, e.g. the
+UAV's own previous boot, killed) is named after its members' own ids there at first; once it hears a
+peer's fused batch naming that vehicle under the inherited id (step 5) it takes that id (carried
+longer), so the UAVs disagree for a scan or two, not for good as they did without hints; without
+any peer's fused batch (no peer fusing, or fusion hints not plumbed) the disagreement lasts as long
+as the vehicle; (b) a pair of tracks near the edge
 of the gate can be associated on one UAV and not on the other for a while; (c) local ids must be
 unique across the swarm (payload.tracking.ids prefixes them with the UAV), a duplicate is refused;
 (d) when a local tracker swaps two vehicles' tracks, the fused ids follow the local tracks.
@@ -146,7 +163,9 @@ class FusedTracks:
     ``track_id`` (m,) uint64 global ids; ``state`` (m, 6); ``covariance`` (m, 6, 6); ``contributors``
     (m,) uint64 mask, bit ``uav_id - 1`` per contributing UAV; ``n_members`` (m,). The members:
     ``member_cluster`` (p,) row of the fused track, ``member_uav`` (p,), ``member_track_id`` (p,)
-    uint64, sorted by row then UAV. ``active_uavs``: the UAVs whose batches counted.
+    uint64, sorted by row then UAV. ``active_uavs``: the UAVs whose batches counted. ``since_s`` (m,):
+    each global id's tenure (s, module doc step 4), published as ``age_s = t_s - since_s`` so that
+    peers can take the fused ids as label hints.
     """
 
     t_s: float
@@ -159,6 +178,7 @@ class FusedTracks:
     member_uav: np.ndarray
     member_track_id: np.ndarray
     active_uavs: tuple[int, ...]
+    since_s: np.ndarray
 
     def __len__(self) -> int:
         return int(self.track_id.shape[0])
@@ -187,13 +207,20 @@ class TrackFusion:
         """Member tracks whose label is remembered."""
         return len(self._labels)
 
-    def step(self, t_s: float | None, tracks_by_uav: Mapping[int, TrackSource]) -> FusedTracks:
+    def step(
+        self, t_s: float | None, tracks_by_uav: Mapping[int, TrackSource],
+        hints: Mapping[int, TrackSource] | None = None,
+    ) -> FusedTracks:
         """Fuse the latest batch of each UAV at time ``t_s`` (None: the newest batch's time).
 
         Args:
             t_s: fusion time (s), from message timestamps.
             tracks_by_uav: ``{uav_id: batch}`` with ``uav_id`` in 1..64 and each batch a
                 :class:`TrackSource`; batches older than ``peer_timeout_s`` are ignored.
+            hints: ``{uav_id: fused batch}``, the peers' latest fused tracks (a :class:`TrackSource`
+                whose ``track_id`` are global ids, with ``age_s`` = ``t_s`` less the id's tenure): label
+                hints for clusters new to this fusion (module doc, step 5); those older than
+                ``peer_timeout_s`` are ignored.
 
         Raises:
             ValueError: a bad uav id, a batch of wrong shapes or non-finite values, a batch newer than
@@ -202,6 +229,7 @@ class TrackFusion:
         """
         c = self.config
         batches = self._check(t_s, tracks_by_uav)
+        hinted = self._check(t_s, hints, "hints", unique_across=False) if hints else {}
         if t_s is None:
             t_s = max((b[0] for b in batches.values()), default=self.t_s if self.t_s is not None else 0.0)
         t_s = float(t_s)
@@ -269,9 +297,10 @@ class TrackFusion:
         if c.n_ary == "optimal" and n_clusters:
             cx, cP = self._optimal(cx, cP, mc, mu, mi, preds)
 
-        # 4. global ids
+        # 4-5. global ids, with the peers' fused ids as hints
         births = self._births(active, batches, tracks_by_uav)
-        labels = self._assign_labels(n_clusters, mc, mu, mi, t_s, births)
+        cluster_hints = self._match_hints(t_s, cx, cP, hinted, hints)
+        labels, tenure = self._assign_labels(n_clusters, mc, mu, mi, t_s, births, cluster_hints)
         rank = np.argsort(labels, kind="stable")
         inv = np.empty(n_clusters, np.int64)
         inv[rank] = np.arange(n_clusters)
@@ -292,15 +321,16 @@ class TrackFusion:
             member_uav=mu,
             member_track_id=mi,
             active_uavs=tuple(active),
+            since_s=tenure[rank],
         )
 
     # --------------------------------------------------------------------- internals
 
-    def _check(self, t_s: float | None, tracks_by_uav: Mapping[int, TrackSource]) -> dict:
+    def _check(self, t_s: float | None, tracks_by_uav: Mapping[int, TrackSource], what: str = "tracks",
+               unique_across: bool = True) -> dict:
         if not isinstance(tracks_by_uav, Mapping):
-            raise ValueError(
-                f"tracks_by_uav={type(tracks_by_uav).__name__}: must be a mapping uav_id -> tracks"
-            )
+            name = "tracks_by_uav" if what == "tracks" else what
+            raise ValueError(f"{name}={type(tracks_by_uav).__name__}: must be a mapping uav_id -> tracks")
         if t_s is not None:
             if isinstance(t_s, bool) or not isinstance(t_s, int | float | np.floating | np.integer):
                 raise ValueError(f"t_s={t_s!r}: must be a number (s) or None")
@@ -317,32 +347,32 @@ class TrackFusion:
             u = int(u)
             missing = [a for a in ("t_s", "track_id", "state", "covariance") if not hasattr(b, a)]
             if missing:
-                raise ValueError(f"tracks[{u}]: {type(b).__name__} has no {', '.join(missing)}")
+                raise ValueError(f"{what}[{u}]: {type(b).__name__} has no {', '.join(missing)}")
             tb = float(b.t_s)
             if not np.isfinite(tb):
-                raise ValueError(f"tracks[{u}].t_s={b.t_s!r}: must be finite (s)")
+                raise ValueError(f"{what}[{u}].t_s={b.t_s!r}: must be finite (s)")
             if t_s is not None and tb > t_s + self.config.time_slack_s:
-                raise ValueError(f"tracks[{u}].t_s={tb!r}: newer than the fusion time t_s={t_s!r}")
+                raise ValueError(f"{what}[{u}].t_s={tb!r}: newer than the fusion time t_s={t_s!r}")
             ids = np.asarray(b.track_id, dtype=np.uint64)
             n = ids.shape[0] if ids.ndim == 1 else -1
             x = np.asarray(b.state, dtype=float)
             P = np.asarray(b.covariance, dtype=float)
             if ids.ndim != 1 or x.shape != (n, 6) or P.shape != (n, 6, 6):
                 raise ValueError(
-                    f"tracks[{u}]: track_id {ids.shape}, state {x.shape}, covariance {P.shape}: "
+                    f"{what}[{u}]: track_id {ids.shape}, state {x.shape}, covariance {P.shape}: "
                     "expected (n,), (n, 6), (n, 6, 6)"
                 )
             if not (np.isfinite(x).all() and np.isfinite(P).all()):
-                raise ValueError(f"tracks[{u}]: state or covariance not finite")
+                raise ValueError(f"{what}[{u}]: state or covariance not finite")
             if np.unique(ids).size != ids.size:
                 srt = np.sort(ids)
                 dup = int(srt[np.flatnonzero(srt[1:] == srt[:-1])[0]])
-                raise ValueError(f"tracks[{u}].track_id: {dup} twice")
-            for i in ids.tolist():
+                raise ValueError(f"{what}[{u}].track_id: {dup} twice")
+            for i in ids.tolist() if unique_across else ():
                 other = owner.setdefault(i, u)
                 if other != u:
                     raise ValueError(
-                        f"tracks[{u}].track_id: {i} also in the batch of uav {other} "
+                        f"{what}[{u}].track_id: {i} also in the batch of uav {other} "
                         "(local ids must be unique across the swarm)"
                     )
             out[u] = (tb, ids, x, P)
@@ -394,10 +424,41 @@ class TrackFusion:
             out.update(zip(ids.tolist(), (tb - age).tolist(), strict=True))
         return out
 
+    def _match_hints(
+        self, t_s: float, cx: np.ndarray, cP: np.ndarray, hinted: dict,
+        hints: Mapping[int, TrackSource] | None,
+    ) -> list[list[tuple[int, float]]]:
+        """Per cluster, the ``(global id, tenure)`` of the peers' fused tracks it is paired with: each
+        peer's fused batch (recent, predicted to ``t_s``) against the clusters ``cx`` (n, 6), ``cP``
+        (n, 6, 6) by global nearest neighbour in the association gate (module doc, step 5)."""
+        c = self.config
+        out: list[list[tuple[int, float]]] = [[] for _ in range(cx.shape[0])]
+        if not cx.shape[0]:
+            return out
+        for u in sorted(hinted):
+            tb, ids, x, P = hinted[u]
+            if not ids.size or t_s - tb > c.peer_timeout_s or tb > t_s + c.time_slack_s:
+                continue
+            age = getattr(hints[u], "age_s", None) if hints is not None else None
+            age = None if age is None else np.asarray(age, dtype=float)
+            if age is None or age.shape != ids.shape or not (np.isfinite(age) & (age >= 0.0)).all():
+                age = np.zeros(ids.shape)
+            dt = t_s - tb
+            if dt > 1e-9:
+                F, Q = self._fq(dt)
+                x, P = kalman_predict(x, P, F, Q)
+            g = gate(cx[:, _POS], position_covariances(cP), x[:, _POS], position_covariances(P), self._gate)
+            a = assign(cx.shape[0], ids.size, g.track_idx, g.meas_idx, g.d2, miss_cost=self._gate)
+            for ci, tj in zip(a.track_idx.tolist(), a.meas_idx.tolist(), strict=True):
+                out[ci].append((int(ids[tj]), tb - float(age[tj])))
+        return out
+
     def _assign_labels(
-        self, n: int, mc: np.ndarray, mu: np.ndarray, mi: np.ndarray, t_s: float, births: Mapping[int, float]
-    ) -> np.ndarray:
-        """The global id of each of the n clusters (module doc, step 4); updates the label memory."""
+        self, n: int, mc: np.ndarray, mu: np.ndarray, mi: np.ndarray, t_s: float, births: Mapping[int, float],
+        hints: list[list[tuple[int, float]]] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The global id of each of the n clusters and its tenure (module doc, steps 4-5); updates the
+        label memory. ``hints``: per cluster, the peers' ``(global id, tenure)`` paired with it."""
         mem, since = self._labels, self._label_since
         members: list[list[tuple[int, int]]] = [[] for _ in range(n)]
         for cl, u, i in zip(mc.tolist(), mu.tolist(), mi.tolist(), strict=True):
@@ -406,33 +467,63 @@ class TrackFusion:
         born = {i: float(births[i]) for ms in members for _, i in ms}  # its birth, alike on all UAVs
         label: list[int | None] = [None] * n
         taken: set[int] = set()
-        # clusters in the order of their smallest member key; each takes its longest-carried candidate
-        # not taken: a label its members carry that is inherited (originator in no cluster) or owned
-        # (originator here), or the own id of a naming member (new, or carrying its own id)
-        for cl in sorted(range(n), key=lambda c: members[c][0]):
-            cands: set[int] = set()
+        # each cluster's candidates: a label its members carry that is inherited (originator in no
+        # cluster) or owned (originator here), or the own id of a naming member (new, or carrying its
+        # own id)
+        cands: list[set[int]] = []
+        for cl in range(n):
+            cs: set[int] = set()
             for k in members[cl]:
                 got = mem.get(k)
                 if got is None or got[0] == k[1]:
-                    cands.add(k[1])
+                    cs.add(k[1])
                 elif where.get(got[0], cl) == cl:
-                    cands.add(got[0])
-            cands -= taken
-            if cands:
-                label[cl] = min(cands, key=lambda lab: (since[lab][0] if lab in since else born.get(lab, t_s),
-                                                        lab))
+                    cs.add(got[0])
+            cands.append(cs)
+        # step 5: a cluster whose members are new here or carry their own ids also takes the peers'
+        # fused ids paired with it, unless another cluster has that id as a candidate or its originator
+        # is elsewhere
+        hint_since: dict[int, float] = {}
+        if hints is not None:
+            claimed: dict[int, int] = {}
+            for cs in cands:
+                for lab in cs:
+                    claimed[lab] = claimed.get(lab, 0) + 1
+            for cl in range(n):
+                if not hints[cl] or any(k in mem and mem[k][0] != k[1] for k in members[cl]):
+                    continue
+                for lab, ten in hints[cl]:
+                    if where.get(lab, cl) != cl or claimed.get(lab, 0) > (lab in cands[cl]):
+                        continue
+                    cands[cl].add(lab)
+                    hint_since[lab] = min(ten, hint_since.get(lab, ten))
+
+        def tenure(lab: int) -> float:
+            if lab in since:
+                return since[lab][0]
+            return born[lab] if lab in born else hint_since.get(lab, t_s)
+
+        # clusters in the order of their smallest member key; each takes its longest-carried candidate
+        # not taken (tenures compared to the microsecond: a hint's tenure comes back from a peer's
+        # t_s - age_s, within rounding of the originator's birth)
+        for cl in sorted(range(n), key=lambda c: members[c][0]):
+            cs = cands[cl] - taken
+            if cs:
+                label[cl] = min(cs, key=lambda lab: (round(tenure(lab), 6), lab))
             else:  # every label it carries went to a cluster that carried it longer: its smallest member
                 label[cl] = members[cl][0][1]
             taken.add(label[cl])
         # remember, forget
+        held = np.empty(n)
         for cl, ms in enumerate(members):
             for k in ms:
                 mem[k] = (label[cl], t_s)
             got = since.get(label[cl])
-            since[label[cl]] = (got[0] if got is not None else born.get(label[cl], t_s), t_s)
+            since[label[cl]] = (got[0] if got is not None else tenure(label[cl]), t_s)
+            held[cl] = since[label[cl]][0]
         horizon = t_s - self.config.forget_after_s
         for k in [k for k, (_, seen) in mem.items() if seen < horizon]:
             del mem[k]
         for lab in [lab for lab, (_, used) in since.items() if used < t_s - LABEL_GAP_S]:
             del since[lab]
-        return np.array(label, dtype=np.uint64)
+        return np.array(label, dtype=np.uint64), held

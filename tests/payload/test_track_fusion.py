@@ -399,3 +399,108 @@ def test_uavs_that_first_fused_alone_agree_once_they_hear_each_other():
         f.step(0.0, {me: batch(me, 0.0)})
         ids[me] = [int(f.step(t, {1: batch(1, t), 2: batch(2, t)}).track_id[0]) for t in (0.5, 1.0, 1.5)]
     assert ids[1] == ids[2] == [int(make_track_id(1, 0, 1))] * 3
+
+
+# ----------------------------------------------------------------------------- peers' fused ids as hints
+
+
+def _aged(t_s: float, ids: list[int], pos: list[tuple[float, float]], born: float) -> Batch:
+    """A local batch whose tracks were all born at ``born`` (``age_s`` on the wire)."""
+    from types import SimpleNamespace
+
+    b = _batch(t_s, ids, pos)
+    return SimpleNamespace(**vars(b), age_s=np.full(len(ids), t_s - born))
+
+
+def _as_hint(f: FusedTracks):
+    """A fused batch as a peer receives it: ``age_s`` = t_s less each global id's tenure."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(t_s=f.t_s, track_id=f.track_id, state=f.state, covariance=f.covariance,
+                           age_s=f.t_s - f.since_s)
+
+
+_VEH = [(0.0, 0.0), (100.0, 0.0), (200.0, 0.0)]
+_A_OLD, _A_NEW = [A1, A2, A3], [int(make_track_id(1, 1, s)) for s in (1, 2, 3)]
+_B = [B1, B2, B3]
+
+
+def _by_vehicle(f: FusedTracks) -> list[int]:
+    """The fused id of each vehicle of _VEH (the fused track nearest it)."""
+    return [int(f.track_id[np.argmin(np.linalg.norm(f.position - np.array(p), axis=1))]) for p in _VEH]
+
+
+def _namer_restart(with_hints: bool) -> tuple[list[FusedTracks], list[FusedTracks], TrackFusion]:
+    """UAV 1 names three vehicles (its tracks born at 0 s, UAV 2's at 0.5 s), is killed after 2.5 s
+    and restarts at 6 s with no memory (new boot, its new tracks born at 7 s). UAV 2 (the survivor)
+    fuses throughout. From 6 s each UAV fuses the latest local batches and, ``with_hints``, takes the
+    other's fused batch of the previous step as hints. Returns (UAV 1's, UAV 2's fused from 6 s, UAV 2's
+    fusion)."""
+    f1, f2 = TrackFusion(), TrackFusion()
+    for t in np.arange(0.0, 3.0, 0.5):
+        a = _aged(t, _A_OLD, _VEH, 0.0)
+        local = {1: a, **({2: _aged(t, _B, _VEH, 0.5)} if t >= 0.5 else {})}
+        out1, out2 = f1.step(t, local), f2.step(t, local)
+        assert _by_vehicle(out1) == _by_vehicle(out2) == _A_OLD, t
+    for t in np.arange(3.0, 6.0, 0.5):  # UAV 1 down: the survivor alone keeps the inherited ids
+        assert _by_vehicle(f2.step(t, {2: _aged(t, _B, _VEH, 0.5)})) == _A_OLD, t
+    f1 = TrackFusion()  # restarted: no label memory
+    on1: list[FusedTracks] = []
+    on2: list[FusedTracks] = []
+    for t in np.arange(6.0, 12.0, 0.5):
+        local = {2: _aged(t, _B, _VEH, 0.5), **({1: _aged(t, _A_NEW, _VEH, 7.0)} if t >= 7.0 else {})}
+        h1 = {2: _as_hint(on2[-1])} if with_hints and on2 else None
+        h2 = {1: _as_hint(on1[-1])} if with_hints and on1 else None
+        on1.append(f1.step(t, local, hints=h1))
+        on2.append(f2.step(t, local, hints=h2))
+    return on1, on2, f2
+
+
+def test_without_hints_a_restarted_namer_disagrees_with_the_survivor_for_good():
+    on1, on2, _ = _namer_restart(with_hints=False)
+    assert [_by_vehicle(f) for f in on2] == [_A_OLD] * len(on2)  # the survivor keeps the inherited ids
+    assert [_by_vehicle(f) for f in on1[2:]] == [_B] * (len(on1) - 2)  # the restarted one: UAV 2's ids
+
+
+def test_a_restarted_namer_takes_the_survivors_fused_ids_as_hints():
+    on1, on2, _ = _namer_restart(with_hints=True)
+    assert [_by_vehicle(f) for f in on2] == [_A_OLD] * len(on2)  # the survivor never changes
+    # the restarted UAV's first fusion has no hint yet (the survivor's fused batch of the step before
+    # is the first it can hear); from the second on it publishes the survivor's ids, and keeps them
+    # once its own new tracks join (born later than the ids' tenure)
+    assert [_by_vehicle(f) for f in on1[1:]] == [_A_OLD] * (len(on1) - 1)
+    for fa, fb in zip(on1[1:], on2[1:], strict=True):
+        np.testing.assert_array_equal(fa.track_id, fb.track_id)
+        np.testing.assert_array_equal(fa.member_track_id, fb.member_track_id)
+        np.testing.assert_allclose(fa.since_s, fb.since_s, atol=1e-9)
+    assert int(on1[-1].n_members.min()) == 2  # the new tracks did join
+    np.testing.assert_allclose(on2[-1].since_s, 0.0)  # the tenure of the old originators' births
+
+
+def test_hints_never_override_a_remembered_label_nor_a_live_originators_id():
+    # the survivor (memory) is handed the broken picture of a restarted UAV fused without hints
+    on1, _, f2 = _namer_restart(with_hints=False)
+    out = f2.step(12.0, {2: _aged(12.0, _B, _VEH, 0.5), 1: _aged(12.0, _A_NEW, _VEH, 7.0)},
+                  hints={1: _as_hint(on1[-1])})
+    assert _by_vehicle(out) == _A_OLD
+    # a fresh fusion: a hint naming B2's vehicle B1 (B1 live in another cluster) is not taken, and a
+    # hint whose id another cluster has as a candidate is not taken either
+    fresh = TrackFusion()
+    wrong = _as_hint(fresh.step(0.0, {2: _aged(0.0, [B1, B2], [(0, 0), (100, 0)], 0.0)}))
+    wrong.track_id = np.array([B3, B1], np.uint64)  # B1 where B2 is
+    wrong.age_s = np.array([50.0, 50.0])  # tenure far older than the members' births
+    out = TrackFusion().step(0.5, {2: _aged(0.5, [B1, B2], [(0, 0), (100, 0)], 0.0)}, hints={1: wrong})
+    assert _by_vehicle(out)[:2] == [B3, B2]
+
+
+def test_hints_with_stale_times_or_bad_shapes():
+    fus = TrackFusion(FusionConfig(peer_timeout_s=1.0))
+    old = _batch(0.0, [A1], [(0, 0)])
+    old.age_s = np.array([0.0])
+    f = fus.step(5.0, {2: _aged(5.0, [B1], [(0, 0)], 4.0)}, hints={1: old})  # 5 s old: ignored
+    assert f.track_id.tolist() == [B1]
+    with pytest.raises(ValueError, match=r"hints\[1\]: track_id"):
+        fus.step(6.0, {2: _aged(6.0, [B1], [(0, 0)], 4.0)},
+                 hints={1: Batch(6.0, np.array([A1], np.uint64), np.zeros((1, 4)), np.zeros((1, 6, 6)))})
+    with pytest.raises(ValueError, match=r"hints\[1\].t_s=9.0: newer"):
+        fus.step(6.0, {2: _aged(6.0, [B1], [(0, 0)], 4.0)}, hints={1: _batch(9.0, [A1], [(0, 0)])})
