@@ -235,7 +235,6 @@ class PayloadApp:
 
     def _start(self) -> None:
         cfg = self.config
-        heap.fix_mmap_threshold()  # big buffers go back to the system when freed (payload.adapters.heap)
         self.boot, note = next_boot(cfg.state_path)
         self.log.info("track ids: uav %d, %s", self.uav_id, note)
         self.tracker = Tracker(cfg.tracker, TrackIdAllocator(self.uav_id, self.boot))
@@ -292,7 +291,7 @@ class PayloadApp:
                 self.notifier.status(line[:200])
                 next_status = now + cfg.process.status_interval_s
                 self._loop_max_s = 0.0
-                heap.trim()
+                heap.trim()  # freed buffers back to the system: a flat RSS (payload.adapters.heap)
 
     def step(self) -> None:
         """One pass: poll the link, take liveliness, peer tracks and detections, process due scans."""
