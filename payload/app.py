@@ -189,6 +189,7 @@ class PayloadApp:
         self.tracker: Tracker | None = None
         self.fusion = TrackFusion(config.fusion.fusion)
         self._batches: dict[int, deque[wire.TrackBatch]] = {}
+        self._peer_fused: dict[int, deque[wire.TrackBatch]] = {}  # label hints (track_fusion step 5)
         self._alive: set[int] = set()
         self._pending: deque[_Pending] = deque()
         self._last_scan_s: float | None = None
@@ -242,7 +243,7 @@ class PayloadApp:
         if self.bus.settings.is_plain:
             self.log.warning(PLAIN_WARNING)
         self.rx_detections = self.bus.subscribe(self.key_detections, capacity=256)
-        self.rx_tracks = self.bus.subscribe(keys.all_tracks_expr(self.swarm, "local"), capacity=1024)
+        self.rx_tracks = self.bus.subscribe(keys.all_tracks_expr(self.swarm), capacity=1024)
         self.rx_alive = self.bus.watch_alive(keys.alive_expr(self.swarm, ROLE))
         for key in (self.key_local, self.key_fused):
             self.bus.declare_publisher(key)
@@ -341,6 +342,7 @@ class PayloadApp:
         elif not ev.alive and uav in self._alive:
             self._alive.discard(uav)
             self._batches.pop(uav, None)
+            self._peer_fused.pop(uav, None)
             self.log.warning("peer uav %d left (%d peers): its tracks no longer count", uav, len(self._alive))
 
     def _refuse_tracks(self, reason: str, detail: str) -> None:
@@ -372,6 +374,11 @@ class PayloadApp:
                   default=None)
         if ref is not None and msg.t_s > ref + PEER_AHEAD_S + self.config.fusion.fusion.peer_timeout_s:
             self._refuse_tracks("time_ahead", f"uav {msg.uav_id} batch at t_s={msg.t_s}, ours at {ref}")
+            return
+        if msg.kind == "fused":  # a peer's fused ids: label hints for our fusion, never fused again
+            fused = self._peer_fused.setdefault(msg.uav_id, deque(maxlen=PEER_HISTORY))
+            if not fused or msg.t_s > fused[-1].t_s:
+                fused.append(msg)
             return
         hist = self._batches.setdefault(msg.uav_id, deque())
         times = [b.t_s for b in hist]
@@ -560,8 +567,11 @@ class PayloadApp:
         if self._last_fusion_s is not None and t_fuse <= self._last_fusion_s:
             return
         inputs = self._fusion_inputs(t_fuse)
+        slack = cfg.fusion.fusion.time_slack_s
+        hints = {u: next(b for b in reversed(h) if b.t_s <= t_fuse + slack)  # peers' newest fused batch
+                 for u, h in self._peer_fused.items() if u in self._alive and h[0].t_s <= t_fuse + slack}
         try:
-            fused = self.fusion.step(t_fuse, inputs)
+            fused = self.fusion.step(t_fuse, inputs, hints=hints)
         except ValueError as exc:
             self.counters.errors["fusion"] += 1
             if self._refusal_log_rate.ready("fusion"):
@@ -582,6 +592,7 @@ class PayloadApp:
                 covariance=fused.covariance,
                 n_updates=fused.n_members.astype(np.uint32),
                 contributors=fused.contributors,
+                age_s=np.maximum(fused.t_s - fused.since_s, 0.0),  # t_s less each id's tenure
             )
         except wire.WireError as err:
             self.counters.errors[f"fused_{err.reason}"] += 1

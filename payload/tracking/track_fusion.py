@@ -364,7 +364,7 @@ class TrackFusion:
                 )
             if not (np.isfinite(x).all() and np.isfinite(P).all()):
                 raise ValueError(f"{what}[{u}]: state or covariance not finite")
-            if np.unique(ids).size != ids.size:
+            if unique_across and np.unique(ids).size != ids.size:
                 srt = np.sort(ids)
                 dup = int(srt[np.flatnonzero(srt[1:] == srt[:-1])[0]])
                 raise ValueError(f"{what}[{u}].track_id: {dup} twice")
