@@ -326,10 +326,10 @@ def test_payload_killed_restarted_and_stormed_keeps_ids_unique_and_fuses_again(p
 
 @pytest.mark.long
 @pytest.mark.xfail(strict=True, reason=(
-    "payload.tracking.track_fusion failure mode (a), lasting: after the UAV whose track ids named the "
-    "vehicles restarts, the survivor keeps the inherited pre-kill ids and the restarted UAV, with no "
-    "label memory, names every cluster after the survivor's tracks: each such vehicle has two fused ids "
-    "in the swarm for as long as it is tracked (measured: 0/8 vehicles agreeing, 0/41 batches alike)"))
+    "the check 'own fused ids seen before' contradicts 'keeping the pre-kill id' when the namer is "
+    "killed: since the fused-id hints (track_fusion step 5) the restarted UAV takes the survivor's "
+    "inherited ids, its previous boot's (measured: 8/8 vehicles agreeing, 41/41 batches alike, 8/8 "
+    "keeping their pre-kill id); the check must exempt ids the survivor published as fused"))
 def test_payload_that_named_the_vehicles_killed_and_restarted(procs, tmp_path):
     """As the storm test (no storm), the other UAV killed: the one whose track ids name the vehicles."""
     checks = _kill_and_restart(procs, tmp_path, kill="namer", storm=False)
