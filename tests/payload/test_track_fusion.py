@@ -227,12 +227,14 @@ class TwoUavRun:
 
 def _two_uav_run(
     seed: int = 5, n_targets: int = 40, n_scans: int = 70, silent: dict[int, range] | None = None,
-    restart: dict[int, int] | None = None,
+    restart: dict[int, int] | None = None, hints: bool = False,
 ) -> TwoUavRun:
     """Two UAVs seeing the same traffic with differently oriented noise ellipses (UAV 1's along x,
     UAV 2's along y, as from two lines of sight), each running its own tracker and its own fusion
     over both batches. ``silent[u]``: scans during which UAV u publishes nothing (its peer keeps its
-    last batch); ``restart[u] = s``: UAV u's process restarts at scan s (new tracker, boot 1)."""
+    last batch); ``restart[u] = s``: UAV u's process restarts at scan s (new tracker, boot 1; with
+    ``hints`` a new fusion too, no label memory). ``hints``: each UAV takes the peer's fused tracks of
+    the scan before as label hints."""
     silent = silent or {}
     restart = restart or {}
     truth = simulate_truth(seed, n_targets, n_scans)
@@ -246,18 +248,22 @@ def _two_uav_run(
         for u in (1, 2):
             if restart.get(u) == s:
                 trackers[u] = Tracker(ids=TrackIdAllocator(uav_id=u, boot=1))
+                if hints:
+                    fusions[u] = TrackFusion()
             sc = scenes[u]
             out = trackers[u].step(t, sc.z[s], sc.R[s])
             run.local[u].append(out)
             if s not in silent.get(u, ()):
                 published[u] = out
         # each UAV fuses its own newest tracks with the peer's latest published batch; opposite orders
+        before = {u: run.fused_on[u][-1] for u in (1, 2) if hints and run.fused_on[u]}
         for u, peer in ((1, 2), (2, 1)):
             view = {u: run.local[u][-1]}
             if peer in published:
                 view[peer] = published[peer]
             ordered = dict(sorted(view.items(), reverse=(u == 2)))
-            run.fused_on[u].append(fusions[u].step(t, ordered))
+            h = {peer: _as_hint(before[peer])} if peer in before and s not in silent.get(peer, ()) else None
+            run.fused_on[u].append(fusions[u].step(t, ordered, hints=h))
     return run
 
 
@@ -504,3 +510,36 @@ def test_hints_with_stale_times_or_bad_shapes():
                  hints={1: Batch(6.0, np.array([A1], np.uint64), np.zeros((1, 4)), np.zeros((1, 6, 6)))})
     with pytest.raises(ValueError, match=r"hints\[1\].t_s=9.0: newer"):
         fus.step(6.0, {2: _aged(6.0, [B1], [(0, 0)], 4.0)}, hints={1: _batch(9.0, [A1], [(0, 0)])})
+
+
+def test_with_hints_both_uavs_still_compute_identical_fused_tracks():
+    run = _two_uav_run(hints=True)
+    for fa, fb, fc in zip(run.fused_on[1], run.fused_on[2], _two_uav_run().fused_on[1], strict=True):
+        np.testing.assert_array_equal(fa.track_id, fb.track_id)
+        np.testing.assert_array_equal(fa.track_id, fc.track_id)  # and the ids of the run without hints
+
+
+@pytest.mark.parametrize("hints", [False, True])
+def test_a_namer_restarted_with_no_memory_agrees_with_its_peer_through_hints(hints):
+    # UAV 1 names most vehicles (smaller ids at equal births); its process restarts at scan 30: new
+    # tracker and new fusion. Without hints it names the vehicles after UAV 2's tracks while UAV 2 keeps
+    # the inherited ids; with them it takes UAV 2's ids within a scan or two.
+    run = _two_uav_run(restart={1: 30}, hints=True) if hints else _two_uav_run(restart={1: 30})
+    if not hints:  # the old process's fusion, restarted with no memory, by hand: replay UAV 1's view
+        fus = TrackFusion()
+        run.fused_on[1][30:] = [fus.step(run.local[1][s].t_s, {1: run.local[1][s], 2: run.local[2][s]})
+                                for s in range(30, len(run.local[1]))]
+    one, two = _score(run, run.fused_on[1]), _score(run, run.fused_on[2])
+    before = two.matches[29]
+    named_by_1 = {v for v, i in before.items() if split_track_id(np.array([i], np.uint64))[0][0] == 1}
+    assert len(named_by_1) >= 20
+    for s in range(31, 70):
+        both = set(one.matches[s]) & set(two.matches[s]) & named_by_1
+        agree = sum(one.matches[s][v] == two.matches[s][v] for v in both)
+        assert len(both) >= 30, s
+        if hints:  # measured: 35/35 at every scan from the restart on (0/35 without)
+            assert agree >= len(both) - 1, s
+        else:
+            assert agree <= len(both) // 4, s
+    kept = sum(two.matches[69].get(v) == before[v] for v in named_by_1)
+    assert kept >= len(named_by_1) - 3  # the survivor keeps the inherited ids either way
