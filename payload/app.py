@@ -3,7 +3,8 @@
 Inputs, all handed to this loop's thread (zenoh callbacks only queue, payload.adapters.zenoh_bus):
 
 - this UAV's detections (``uav/<id>/detections``, :class:`~payload.wire.DetectionBatch`);
-- the peers' local tracks (``uav/*/tracks/local``, :class:`~payload.wire.TrackBatch`);
+- the peers' local tracks (``uav/*/tracks/local``, :class:`~payload.wire.TrackBatch`) and their fused
+  tracks (``uav/*/tracks/fused``: label hints for the fused ids, track_fusion step 5, never fused);
 - the peers' liveliness tokens (``alive/payload/uav<N>``);
 - the autopilot link (:class:`AutopilotLink`: pose into the pose buffer, heartbeats, STATUSTEXT out).
 
@@ -19,7 +20,8 @@ Per detection batch (one scan, one time ``t_s``), in time order:
    (payload.tracking.tracker), publish the confirmed local tracks (``tracks/local``) at once, i.e.
    at the sensor's rate;
 4. fuse (payload.tracking.track_fusion, CI eq. 12-13) the latest local batch of every UAV that
-   counts, at ``t_s - fusion.delay_s``, and publish the fused tracks (``tracks/fused``). A peer
+   counts, at ``t_s - fusion.delay_s``, and publish the fused tracks (``tracks/fused``, ``age_s`` =
+   ``t_s`` less each fused id's tenure, so that a restarted peer takes the swarm's ids). A peer
    counts while its liveliness token is present and its batches are fresh; its token's DELETE (it
    stopped or died) removes its batches at once.
 
