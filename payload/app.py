@@ -238,6 +238,7 @@ class PayloadApp:
 
     def _start(self) -> None:
         cfg = self.config
+        heap.fix_mmap_threshold()  # big buffers go back to the system when freed (payload.adapters.heap)
         self.boot, note = next_boot(cfg.state_path)
         self.log.info("track ids: uav %d, %s", self.uav_id, note)
         self.tracker = Tracker(cfg.tracker, TrackIdAllocator(self.uav_id, self.boot))
