@@ -244,7 +244,11 @@ def test_weaving_alerted_everywhere_ordinary_not_and_kill_9_then_restart_carries
     heard_before_kill = gcs.snapshot()
     recorded = record_alerts(db)
     recorded_texts = {r.alert.text for r in recorded}
-    assert {t.text for t in heard_before_kill} <= recorded_texts  # nothing said is missing from the record
+    security = [t.text for t in heard_before_kill if t.text.startswith("GW SECURITY")]
+    # the stray batch published above, told once
+    assert security == ["GW SECURITY groundlink: tracks naming another UAV refused from uav2"]
+    heard_alerts = {t.text for t in heard_before_kill if not t.text.startswith("GW SECURITY")}
+    assert heard_alerts <= recorded_texts  # nothing said is missing from the record
     assert {a.seq for a in pub.pump_alerts()} <= {r.alert.seq for r in recorded}
     assert {r.alert.track_id for r in recorded} == {W1}  # ordinary vehicles raised nothing
 
@@ -256,6 +260,10 @@ def test_weaving_alerted_everywhere_ordinary_not_and_kill_9_then_restart_carries
     tracks2 = {W2: feed.weaving_states(t2, 61.0, seed=2, start_xy=(300.0, -200.0), heading_rad=2.0),
                **{k: v[off: off + t2.size] for k, v in ordinary_long.items()}}
     pub.publish_steps(t2, tracks2, order=(2, 1))  # UAV 2 publishes first now: it sees W2
+    # the ordinary vehicles drive on: the message clock moves past W2's end, so its last samples are decided
+    t3 = np.arange(108.0, 120.0, feed.T_S)
+    pub.publish_steps(t3, {k: v[off + t2.size: off + t2.size + t3.size] for k, v in ordinary_long.items()},
+                      order=(2, 1))
     second = gcs.wait_for(lambda t: "WORRYING" in t.text and "trk 2.1.12 weaving" in t.text)
     console.wait_line(r"CRITICAL level=worrying track=2\.1\.12 behaviour=weaving", WAIT_S)
     for v in (v1, v2):
