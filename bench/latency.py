@@ -9,12 +9,12 @@ Traffic (written as a truth CSV, read by the emulator): ``--vehicles`` cars, eac
 stadium-shaped circuit near the orbit centre (straight legs East and West joined by left U-turns of
 radius 15 m at 8 m/s), starts staggered; each makes ``--turns`` U-turns 70 s apart (beyond the ground
 link's 60 s repeat interval, so each U-turn is alerted afresh). The rule is the default behaviours'
-``turn-back`` (groundlink/behaviours/default.toml: turn_back_deg >= 150 over a 60-sample window).
+``turn-back`` (groundlink/behaviours/default.toml: u_turn_deg >= 150 over a 60-sample window).
 
 What is measured, per alert: the console's own arrival stamp (its ``--plain`` line's UTC time) minus
 the wall time at which this process received (on Zenoh, loopback) the first detection batch -- of
 either UAV -- measured at or after t*, where t* is the traffic time at which the rule's evidence is
-complete on the TRUE trajectory: the first sample after the U-turn began at which turn_back_deg
+complete on the TRUE trajectory: the first sample after the U-turn began at which the rule's feature
 (groundlink.behaviours.features, the same code and parameters, on the truth at the scan rate) reaches
 the rule's minimum. The behaviour's window (30 s of driving that must elapse anyway) is therefore not
 in the figure; what is: the sensor's publication, tracking, fusion and the exchange between payloads,
@@ -87,13 +87,14 @@ class UTurn:
     t_star_s: float
 
 
-def turn_back_rule(path: Path = RULES) -> tuple[int, float, FeatureParams]:
-    """(window samples, minimum degrees, feature parameters) of the ``turn-back`` rule."""
+def turn_back_rule(path: Path = RULES) -> tuple[int, float, FeatureParams, str]:
+    """(window samples, minimum degrees, feature parameters, feature name) of the ``turn-back`` rule
+    (its feature condition: ``u_turn_deg`` in the default library, ``turn_back_deg`` before it)."""
     doc = tomllib.loads(path.read_text())
     rule = next(r for r in doc["rule"] if r["name"] == "turn-back")
-    cond = next(c for c in rule["when"] if c.get("feature") == "turn_back_deg")
+    cond = next(c for c in rule["when"] if "feature" in c)
     fp = doc.get("features", {})
-    return int(rule["window"]), float(cond["min"]), FeatureParams(**fp)
+    return int(rule["window"]), float(cond["min"]), FeatureParams(**fp), str(cond["feature"])
 
 
 def circuit(vehicle_id: str, t0_s: float, y0_m: float, turns: int
@@ -133,13 +134,13 @@ def circuit(vehicle_id: str, t0_s: float, y0_m: float, turns: int
 
 
 def evidence_times(t_s: np.ndarray, pos: np.ndarray, begins: list[float], window: int, min_deg: float,
-                   params: FeatureParams) -> list[float]:
-    """t* of each U-turn: the first scan-rate sample at or after its begin at which turn_back_deg of
-    the truth reaches ``min_deg`` (NaN when never)."""
+                   params: FeatureParams, feature: str = "u_turn_deg") -> list[float]:
+    """t* of each U-turn: the first scan-rate sample at or after its begin at which the rule's
+    ``feature`` of the truth reaches ``min_deg`` (NaN when never)."""
     ts = np.arange(t_s[0], t_s[-1] + 1e-9, SCAN_DT_S)
     xy = np.stack([np.interp(ts, t_s, pos[:, 0]), np.interp(ts, t_s, pos[:, 1])], axis=1)
     vel = np.gradient(xy, ts, axis=0)
-    f = compute("turn_back_deg", Kinematics(ts, xy, vel), window, params)
+    f = compute(feature, Kinematics(ts, xy, vel), window, params)
     out = []
     for b in begins:
         hit = np.nonzero((ts >= b) & (f >= min_deg))[0]
@@ -149,7 +150,7 @@ def evidence_times(t_s: np.ndarray, pos: np.ndarray, begins: list[float], window
 
 def build_traffic(vehicles: int, turns: int) -> tuple[Traffic, list[UTurn], float]:
     """The traffic, its U-turns with t*, and its duration (traffic s)."""
-    window, min_deg, params = turn_back_rule()
+    window, min_deg, params, feature = turn_back_rule()
     trajs, uturns = [], []
     y_first = ORBIT_CENTRE_XY_M[1] - LANE_GAP_M * (vehicles - 1) / 2
     end = 0.0
@@ -157,8 +158,8 @@ def build_traffic(vehicles: int, turns: int) -> tuple[Traffic, list[UTurn], floa
         vid = f"uturn{k:02d}"
         t, pos, begins = circuit(vid, k * STAGGER_S, y_first + k * LANE_GAP_M, turns)
         trajs.append(trajectory_from_positions(vid, t, pos))
-        for i, (b, ts) in enumerate(zip(begins, evidence_times(t, pos, begins, window, min_deg, params),
-                                        strict=True)):
+        stars = evidence_times(t, pos, begins, window, min_deg, params, feature)
+        for i, (b, ts) in enumerate(zip(begins, stars, strict=True)):
             uturns.append(UTurn(vid, i, b, ts))
         end = max(end, float(t[-1]))
     return Traffic(trajs), uturns, end
