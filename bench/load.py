@@ -39,14 +39,15 @@ What is measured:
 
 Progress goes to stderr; a table and, last, one JSON object to stdout.
 
-Measured (2026-12-13, 2 cores shared with other work, load average 9-18; ``--vehicles 1000
---sim-minutes 10 --speedup 2``): each payload 0.21-0.24 of a core at x2, i.e. 0.11-0.12 per
-real-time second (53-61 ms of CPU per 1,000-vehicle scan, about half of it track fusion); RSS
-214-238 MB after the warm-up and 217-225 MB at the end (before payload.adapters.heap: 224-229 ->
-241-270 MB, stepping up after backlogs). The ground link does not keep up with 3 x 1,000 tracks at
-2 Hz x 2 (it processed 542 of 3,527 fused batches; ~480 sim s behind at the end), so the alert
-latency is its backlog: p99 275 s. Drops: scans without a pose and peer batches refused as
-time_ahead or time_backwards after multi-second stalls of a payload's loop on the overloaded machine.
+Measured (2026-12-13, 2 cores shared with other work, load average 4-18; ``--vehicles 1000
+--sim-minutes 10 --speedup 2``; figures of each run in the issue-7 report): each payload 0.38 of a
+core at x2, i.e. 0.19 per real-time second (94-96 ms of CPU per 1,000-vehicle scan; 54 ms at the
+start of the day, before the fusion's tenure and hint changes and the pinned mmap threshold); RSS
+227-233 MB after the warm-up, 226 MB at the end (before payload.adapters.heap: 224-229 -> 241-270
+MB). The ground link does not keep up with 3 x 1,000 tracks at 2 Hz x 2 (it processed 1,194 of
+3,561 fused batches, 420 sim s behind at the end), so the alert latency is its backlog: p99 229 s.
+Dropped: 4 (3 peer batches, 1 listener gap); earlier runs on a busier machine dropped scans for
+want of a pose and peer batches after multi-second stalls of a payload's loop.
 """
 
 from __future__ import annotations
