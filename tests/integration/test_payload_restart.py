@@ -26,10 +26,10 @@ READY, started again without waiting). What must hold, checked against the truth
 Which UAV is killed matters: a vehicle's fused id is the local id of the UAV whose track of it began
 first (payload.tracking.track_fusion, tenure), and that varies with the processes' timing. The test in
 ``make test`` kills the UAV that named the fewer vehicles and checks agreement on the survivor's; the
-same with the UAV that named the more killed, checked on the victim's vehicles, is ``long`` and an
-expected failure (strict): after its restart the survivor keeps the pre-kill ids it inherited while
-the restarted one names each of those vehicles after the survivor's tracks, a lasting disagreement
-(track_fusion's failure mode (a), not limited in time).
+same with the UAV that named the more killed, checked on the victim's vehicles, is ``long``: after its
+restart the survivor keeps the pre-kill ids it inherited, and the restarted one takes them from the
+survivor's fused batches (track_fusion step 5, label hints) instead of naming each vehicle after the
+survivor's tracks (which, before the hints, was a lasting disagreement: 0/8 vehicles agreeing).
 
 The state directory lost, torn or unwritable is tested on the counter itself at the end of the module:
 a start is refused or gets a boot no earlier start had.
@@ -253,8 +253,12 @@ def _kill_and_restart(procs, tmp_path, kill: str, storm: bool) -> list[tuple[str
         clash = sorted(new & seen)
         checks.append((f"boot {boot}: local ids already seen before the start {clash[:5]}", not clash))
         own_fused = {i for i in _ids(_since(recorder, mark_at, (v, "fused"))) if i >> UAV_SHIFT == v}
-        checks.append((f"boot {boot}: uav {v}'s own fused ids seen before {sorted(own_fused & seen)[:5]}",
-                       not own_fused & seen))
+        # an old id under its own number only as the survivor still names a vehicle with it (its label
+        # hint, track_fusion step 5), never one it made up again
+        hinted = _ids(_since(recorder, mark_at, (s, "fused")))
+        again = sorted(own_fused & seen - hinted)
+        checks.append((f"boot {boot}: uav {v}'s own fused ids seen before, not the survivor's {again[:5]}",
+                       not again))
         lines.append(f"boot {boot}: {len(new)} local ids, none of the {len(seen)} ids seen before")
 
     # --- the survivor kept its vehicles while the victim was down
@@ -325,11 +329,6 @@ def test_payload_killed_restarted_and_stormed_keeps_ids_unique_and_fuses_again(p
 
 
 @pytest.mark.long
-@pytest.mark.xfail(strict=True, reason=(
-    "the check 'own fused ids seen before' contradicts 'keeping the pre-kill id' when the namer is "
-    "killed: since the fused-id hints (track_fusion step 5) the restarted UAV takes the survivor's "
-    "inherited ids, its previous boot's (measured: 8/8 vehicles agreeing, 41/41 batches alike, 8/8 "
-    "keeping their pre-kill id); the check must exempt ids the survivor published as fused"))
 def test_payload_that_named_the_vehicles_killed_and_restarted(procs, tmp_path):
     """As the storm test (no storm), the other UAV killed: the one whose track ids name the vehicles."""
     checks = _kill_and_restart(procs, tmp_path, kill="namer", storm=False)
