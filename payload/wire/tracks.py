@@ -160,7 +160,9 @@ class TrackBatch:
 
     Arrays (read-only after construction): ``track_id`` (n,) uint64, ``state`` (n, 6) float64,
     ``covariance`` (n, 6, 6) float64, ``t_update_s`` (n,) time of the last detection or fusion
-    (default ``t_s``; must be in [0, t_s + 1e-6]), ``age_s`` (n,) >= 0 (default 0),
+    (default ``t_s``; must be in [0, t_s + 1e-6]), ``age_s`` (n,) >= 0 (default 0; a local track's
+    time since its first detection, a fused track's time since its global id began naming it: the
+    tenure of payload.tracking.track_fusion, ``t_s - age_s`` alike on every UAV),
     ``n_updates`` (n,) uint32 (default 0), ``n_misses`` (n,) uint16 consecutive scans without a
     detection (default 0), ``confirmed`` (n,) bool (default True), ``coasting`` (n,) bool
     (default False), ``contributors`` (n,) uint64 mask (default: the UAV's own bit; local tracks
