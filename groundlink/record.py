@@ -473,21 +473,56 @@ class Record:
         self, t_s: float, track_ids: Sequence[int], xy_m: np.ndarray, vel_mps: np.ndarray | None = None
     ) -> int:
         """Every track of one fused batch at time ``t_s``: ``track_ids`` (n,), ``xy_m`` (n, 2),
-        ``vel_mps`` (n, 2) or None; one commit. Returns how many samples were kept."""
+        ``vel_mps`` (n, 2) or None; one commit, one ``executemany`` per table (the same rows as
+        :meth:`add_track_samples` per track; an id repeated in the batch is kept once). Returns how many
+        samples were kept."""
         xy = np.asarray(xy_m, dtype=float)
-        ids = [int(i) for i in track_ids]
-        if xy.shape != (len(ids), 2):
-            raise ValueError(f"xy_m shape {xy.shape}: expected ({len(ids)}, 2)")
+        sids = [_sid(i) for i in track_ids]
+        n = len(sids)
+        if xy.shape != (n, 2):
+            raise ValueError(f"xy_m shape {xy.shape}: expected ({n}, 2)")
         vel = None if vel_mps is None else np.asarray(vel_mps, dtype=float)
-        if vel is not None and vel.shape != (len(ids), 2):
-            raise ValueError(f"vel_mps shape {vel.shape}: expected ({len(ids)}, 2)")
-        kept = 0
-        with self._transaction(durable=False):
-            for j, tid in enumerate(ids):
-                kept += self.add_track_samples(
-                    tid, np.array([t_s]), xy[j : j + 1], None if vel is None else vel[j : j + 1]
-                )
-        return kept
+        if vel is not None and vel.shape != (n, 2):
+            raise ValueError(f"vel_mps shape {vel.shape}: expected ({n}, 2)")
+        t = float(t_s)
+        if not math.isfinite(t):
+            raise ValueError(f"t_s={t_s!r}: must be finite")
+        bad = ~np.isfinite(xy).all(axis=1)
+        if bad.any():
+            j = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"track {int(track_ids[j])}: t_s and xy_m must be finite")
+        if n == 0:
+            return 0
+        xs, ys = xy[:, 0].tolist(), xy[:, 1].tolist()
+        if vel is None:
+            vxs = vys = [None] * n
+        else:
+            ok = np.isfinite(vel).all(axis=1).tolist()
+            vxs = [v if o else None for o, v in zip(ok, vel[:, 0].tolist(), strict=True)]
+            vys = [v if o else None for o, v in zip(ok, vel[:, 1].tolist(), strict=True)]
+        last_t = self._last_sample_t
+        samples, upserts, kept_t = [], [], {}
+        for j, sid in enumerate(sids):
+            last = kept_t[sid] if sid in kept_t else self._last_t(sid)
+            keep = t > last and t - last >= self.decimate_s
+            if keep:
+                vx, vy = vxs[j], vys[j]
+                sp = None if vx is None else math.hypot(vx, vy)
+                samples.append((sid, t, xs[j], ys[j], vx, vy, sp))
+                kept_t[sid] = t
+            upserts.append((sid, t, t, 1 if keep else 0))
+        with self._transaction(durable=False) as db:
+            if samples:
+                db.executemany("INSERT OR IGNORE INTO track_samples VALUES (?,?,?,?,?,?,?)", samples)
+            db.executemany(
+                "INSERT INTO tracks (track_id, first_t_s, last_t_s, n_samples) VALUES (?,?,?,?) "
+                "ON CONFLICT (track_id) DO UPDATE SET first_t_s=MIN(first_t_s, excluded.first_t_s), "
+                "last_t_s=MAX(last_t_s, excluded.last_t_s), n_samples=n_samples + excluded.n_samples, "
+                "closed_t_s=NULL",
+                upserts,
+            )
+        last_t.update(kept_t)
+        return len(samples)
 
     def add_modes(self, track_id: int, t_s: np.ndarray, mode: np.ndarray) -> int:
         """Append a track's modes (0-8, ERRATA 1) at times ``t_s`` (k,), as they are classified; kept

@@ -125,6 +125,32 @@ def test_uint64_track_ids_and_fused_batches_round_trip(tmp_path):
         assert rec.alerts(track_id=BIG_ID)[0].alert.track_id == BIG_ID
 
 
+def test_fused_batches_keep_the_rows_of_per_track_samples(tmp_path):
+    """add_fused_batch (one executemany per batch) keeps what add_track_samples per track keeps:
+    decimation, NaN velocities, tracks appearing late, the track table's counts."""
+    rng = np.random.default_rng(3)
+    ids = [BIG_ID, 7, 8, 9]
+    with Record(tmp_path / "a.db", decimate_s=1.0) as a, Record(tmp_path / "b.db", decimate_s=1.0) as b:
+        for k in range(12):
+            t = 0.5 * k
+            present = [i for j, i in enumerate(ids) if k >= 2 * j]
+            xy = rng.normal(size=(len(present), 2))
+            vel = rng.normal(size=(len(present), 2))
+            vel[rng.random(len(present)) < 0.3] = np.nan
+            kept = a.add_fused_batch(t, present, xy, vel)
+            assert kept == sum(b.add_track_samples(i, np.array([t]), xy[j : j + 1], vel[j : j + 1])
+                               for j, i in enumerate(present))
+        assert a.tracks() == b.tracks() and len(a.tracks()) == 4
+        for i in ids:
+            ha, hb = a.track_history(i), b.track_history(i)
+            assert ha.t_s.size >= 2
+            for f in ("t_s", "x_m", "y_m", "vx_mps", "vy_mps", "speed_mps"):
+                np.testing.assert_array_equal(getattr(ha, f), getattr(hb, f))
+        with pytest.raises(ValueError, match="track 8: t_s and xy_m must be finite"):
+            a.add_fused_batch(9.0, [7, 8], np.array([[0.0, 0.0], [np.nan, 1.0]]))
+        assert a.track_history(7).t_s[-1] < 9.0  # nothing of the refused batch was written
+
+
 def test_bad_input_and_foreign_files_are_refused(tmp_path):
     with Record(tmp_path / "r.db") as rec:
         with pytest.raises(ValueError, match=r"xy_m shape \(3,\)"):
