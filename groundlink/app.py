@@ -8,7 +8,9 @@ One loop on one thread (zenoh callbacks only queue, payload.adapters.zenoh_bus):
 2. **One ground picture.** The fused track ids are global (payload.tracking.track_fusion: every UAV
    gives the same vehicle the same id), so the same id from several UAVs is one vehicle. Per track
    the estimates are kept in time order and an estimate not after the track's newest one (the same
-   (id, t) from another UAV, or a late one) is a duplicate, counted and dropped.
+   (id, t) from another UAV, or a late one) is a duplicate, counted and dropped. A batch whose
+   every estimate is a duplicate (read from its header and ids, groundlink.adapters.zenoh_in
+   ``peek_fused``) is counted and dropped before it is decoded: its records are never validated.
 3. **The chain, online on the message clock** (groundlink.chain ``live_steps``: the tracks of one
    batch stepped together, those due to decide decided in one batched run): fixed-lag smoothing
    of the fused estimates, modes, mode strings, behaviour rules and alert extraction at each
@@ -56,7 +58,7 @@ import pymap3d
 
 from groundlink.adapters.mavlink_out import MavlinkOut
 from groundlink.adapters.zenoh_alerts import ZenohAlerts
-from groundlink.adapters.zenoh_in import FusedTracksIn, decode_fused
+from groundlink.adapters.zenoh_in import FusedHead, FusedTracksIn, decode_fused, peek_fused
 from groundlink.alerting import Alerter
 from groundlink.alerts import LEVEL_RANK, RaisedBehaviour, RepeatFilter
 from groundlink.chain import Alert as ChainAlert
@@ -288,7 +290,16 @@ class GroundLinkApp:
         self._warn_once_per(f"error:{what}", "%s failed: %s: %s", what, type(exc).__name__, exc)
 
     def on_sample(self, key: str, payload: bytes) -> None:
-        """One received sample: decode, check, take its tracks into the picture, close stale tracks."""
+        """One received sample: decode, check, take its tracks into the picture, close stale tracks
+        (a batch of duplicates only is dropped undecoded, module doc step 2)."""
+        head = peek_fused(key, payload, self.swarm)
+        if head is not None and self._all_duplicates(head):
+            c = self.counters
+            c.batches += 1
+            c.duplicates += len(head.track_id)
+            self._behind = []
+            self.close_stale()
+            return
         try:
             msg = decode_fused(key, payload, self.swarm)
         except (wire.WireError, keys.KeySpaceError) as err:
@@ -298,6 +309,20 @@ class GroundLinkApp:
             self.on_batch(msg)
         except Exception as exc:  # noqa: BLE001 -- one bad batch must not stop the ground link
             self._error("batch", exc)
+
+    def _all_duplicates(self, head: FusedHead) -> bool:
+        """Every estimate of a non-empty batch not after its track's newest one, and the batch not late
+        (what :meth:`on_batch` would count as duplicates only, touching nothing else)."""
+        t = head.t_s
+        if (not len(head.track_id) or self.t_latest_s is None
+                or t < self.t_latest_s - self.config.tracks.timeout_s):
+            return False
+        tracks = self.tracks
+        for tid in head.track_id.tolist():
+            tr = tracks.get(tid)
+            if tr is None or t > tr.last_t_s:
+                return False
+        return True
 
     def on_batch(self, batch: wire.TrackBatch) -> None:
         """The tracks of one fused batch (module doc, steps 2-6)."""

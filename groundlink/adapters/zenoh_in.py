@@ -11,16 +11,55 @@ refused here (``key_mismatch``). The ground link is the only publisher of the sw
 access control, payload.adapters.zenoh_acl, lets no one else): :class:`FusedTracksIn` also watches
 the alerts key for other sessions' samples, and each is a rogue alert, refused (never taken) and
 reported once (``alert_foreign``) as :meth:`FusedTracksIn.drain` runs.
+
+:func:`peek_fused` reads a fused batch's header and track ids without decoding or validating its
+records, so that the ground link can drop a batch whose every estimate another UAV already gave
+(the same global ids at the same time) before paying for its decoding.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+import numpy as np
+
 from payload import keys, wire
 from payload.adapters.zenoh_bus import Bus, Received
 from payload.security_events import SecurityReporter
-from payload.wire.errors import Reason
+from payload.wire.errors import Reason, WireError
+from payload.wire.header import HEADER_SIZE, MAX_T_S, MSG_TRACKS, as_buffer, parse_header
+from payload.wire.tracks import KIND_FUSED, MAX_TRACKS, TRACK_DTYPE, TRACK_RECORD_SIZE
 
-__all__ = ["FusedTracksIn", "decode_fused"]
+__all__ = ["FusedHead", "FusedTracksIn", "decode_fused", "peek_fused"]
+
+
+@dataclass(frozen=True)
+class FusedHead:
+    """What :func:`peek_fused` reads: the publishing UAV, the batch time and ``track_id`` (n,) uint64
+    (a read-only view of the payload)."""
+
+    uav_id: int
+    t_s: float
+    track_id: np.ndarray
+
+
+def peek_fused(key: str, payload: bytes, swarm: str) -> FusedHead | None:
+    """The header and track ids of the fused batch in ``payload`` on ``key``, its records neither
+    decoded nor validated (module doc); None when the key, the header or the length is not that of a
+    fused batch of ``swarm`` published by its own UAV (then :func:`decode_fused` says why)."""
+    try:
+        parsed = keys.parse_key(key)
+        buf = as_buffer(payload)
+        header = parse_header(buf, MSG_TRACKS, TRACK_RECORD_SIZE, MAX_TRACKS, "track")
+    except (WireError, keys.KeySpaceError):
+        return None
+    uav, t = int(header["uav_id"]), float(header["t_s"])
+    if (int(header["flags"]) != 0 or int(header["aux"]) != KIND_FUSED or parsed.swarm != swarm
+            or parsed.kind != "tracks" or parsed.track_kind != "fused" or parsed.uav_id != uav
+            or not 0.0 <= t <= MAX_T_S):
+        return None
+    ids = np.frombuffer(buf, dtype=TRACK_DTYPE, count=int(header["count"]), offset=HEADER_SIZE)["track_id"]
+    return FusedHead(uav, t, ids)
 
 
 def decode_fused(key: str, payload: bytes, swarm: str) -> wire.TrackBatch:

@@ -23,6 +23,8 @@ from groundlink.config import parse_config
 from groundlink.record import Record
 from payload import keys, wire
 from payload.adapters.sd_notify import Notifier
+from payload.wire.header import HEADER_SIZE
+from payload.wire.tracks import TRACK_DTYPE
 from sitl.clock import SimClock
 from sitl.flight import OrbitFlight
 from sitl.vehicle import Vehicle, VehicleConfig, wait_until
@@ -213,6 +215,33 @@ def test_bad_messages_are_refused_and_counted_never_a_crash(small):
     app.on_sample(fused_key(1), good)
     assert app.counters.batches == 1 and 5 in app.tracks
     assert "refused=" in app.status_line() and "key_mismatch=3" in app.status_line()
+
+
+def _bad_status(payload: bytes, j: int = 0) -> bytes:
+    """``payload`` with unknown status bits in record ``j`` (refused ``bad_flags`` when decoded)."""
+    b = bytearray(payload)
+    b[HEADER_SIZE + j * TRACK_DTYPE.itemsize + TRACK_DTYPE.fields["status"][1]] |= 0x80
+    return bytes(b)
+
+
+def test_a_batch_of_duplicates_only_is_counted_and_dropped_undecoded(small):
+    """UAV 2's copy of UAV 1's batch: counted as before (batches, duplicates), its records never
+    decoded (a defect in them goes unseen); a batch with one new estimate is decoded as ever."""
+    app, gcs, db = small
+    app.on_sample(fused_key(1), wire.encode(one_batch(uav=1, t=1.0, ids=(5, 6))))
+    c = app.counters
+    app.on_sample(fused_key(2), _bad_status(wire.encode(one_batch(uav=2, t=1.0, ids=(6, 5)))))
+    assert (c.batches, c.estimates, c.duplicates, sum(c.refused.values())) == (2, 2, 2, 0)
+    assert {tid: tr.seen_by for tid, tr in app.tracks.items()} == {5: 1, 6: 1}
+    # one estimate not yet taken (track 7 new): the whole batch is decoded, its defect refused
+    app.on_sample(fused_key(2), _bad_status(wire.encode(one_batch(uav=2, t=1.0, ids=(5, 7)))))
+    assert c.refused["bad_flags"] == 1 and 7 not in app.tracks
+    app.on_sample(fused_key(2), wire.encode(one_batch(uav=2, t=1.0, ids=(5, 7))))
+    assert (c.batches, c.estimates, c.duplicates) == (3, 3, 3) and app.tracks[7].seen_by == 2
+    # a key that does not match the header is never peeked past: refused as before
+    app.on_sample(fused_key(3), wire.encode(one_batch(uav=2, t=1.0, ids=(5, 6))))
+    assert c.refused["key_mismatch"] == 1 and c.batches == 3
+    assert [len(app.record.track_history(t).t_s) for t in (5, 6, 7)] == [1, 1, 1]
 
 
 def test_tracks_close_on_the_message_clock(small):
