@@ -28,7 +28,9 @@ Per detection batch (one scan, one time ``t_s``), in time order:
 Health: ``READY=1`` (sd_notify) and a ``READY`` log line once the bus, subscriptions, token and
 link are up; ``WATCHDOG=1`` from the loop; a status line with the counters every
 ``process.status_interval_s`` (also ``STATUS=``); one log line per event worth a person's attention
-(link lost/back, pose lost/back, peer joined/left, first refusal of each reason, tracker restart).
+(link lost/back, pose lost/back, peer joined/left, peer silent (token present, no local batches for
+> 3 x ``fusion.peer_timeout_s``: counted ``peer_silent``, once per episode), first refusal of each
+reason, tracker restart).
 SIGTERM/SIGINT stop the loop; the bus closes (peers see the token go) and the link closes.
 """
 
@@ -69,6 +71,7 @@ MAV_SEVERITY_NOTICE = 5
 MAV_SEVERITY_INFO = 6
 LOOP_WAIT_S = 0.02  # longest sleep of the loop: the MAVLink link is polled at least this often
 PEER_HISTORY = 8  # local batches kept per UAV (fusion picks the newest not after its time)
+PEER_SILENT_FACTOR = 3.0  # a live peer without local batches for this x fusion.peer_timeout_s is silent
 PEER_AHEAD_S = 10.0  # a peer batch this much (plus the peer time-out) after our newest time is refused
 STATUSTEXT_PREFIX = "GW: "
 
@@ -122,6 +125,7 @@ class Counters:
     local_published: int = 0
     fused_published: int = 0
     peer_batches: int = 0
+    peer_silent: int = 0  # episodes of a peer alive (token present) whose local batches stopped
     tracks_local: int = 0
     tracks_fused: int = 0
     statustexts: int = 0
@@ -193,6 +197,8 @@ class PayloadApp:
         self._batches: dict[int, deque[wire.TrackBatch]] = {}
         self._peer_fused: dict[int, deque[wire.TrackBatch]] = {}  # label hints (track_fusion step 5)
         self._alive: set[int] = set()
+        self._peer_heard: dict[int, float] = {}  # wall time of each live peer's join or newest local batch
+        self._peer_silent: set[int] = set()  # live peers in a silence episode (logged once each)
         self._pending: deque[_Pending] = deque()
         self._last_scan_s: float | None = None
         self._newest_detection_s: float | None = None  # newest scan time taken in (used or not)
@@ -305,6 +311,7 @@ class PayloadApp:
             self._on_alive(ev)
         for sample in self.rx_tracks.drain():
             self._on_tracks(sample)
+        self._watch_peer_silence()
         for sample in self.rx_detections.drain():
             self._on_detections(sample)
         self._process_pending()
@@ -341,12 +348,28 @@ class PayloadApp:
             return
         if ev.alive and uav not in self._alive:
             self._alive.add(uav)
+            self._peer_heard[uav] = self.wall()
             self.log.info("peer uav %d joined (%d peers)", uav, len(self._alive))
         elif not ev.alive and uav in self._alive:
             self._alive.discard(uav)
+            self._peer_heard.pop(uav, None)
+            self._peer_silent.discard(uav)
             self._batches.pop(uav, None)
             self._peer_fused.pop(uav, None)
             self.log.warning("peer uav %d left (%d peers): its tracks no longer count", uav, len(self._alive))
+
+    def _watch_peer_silence(self) -> None:
+        """Count (``peer_silent``) and log once per episode a peer whose token is present but whose local
+        batches stopped for > ``PEER_SILENT_FACTOR`` x ``fusion.peer_timeout_s`` of wall time (issue 7: a
+        Zenoh link gone stale after a heal keeps the token and loses the data)."""
+        limit = PEER_SILENT_FACTOR * self.config.fusion.fusion.peer_timeout_s
+        now = self.wall()
+        for uav, heard in self._peer_heard.items():
+            if uav not in self._peer_silent and now - heard > limit:
+                self._peer_silent.add(uav)
+                self.counters.peer_silent += 1
+                self.log.warning("peer uav %d silent: token present, no local tracks for %.1f s (> %.1f s)",
+                                 uav, now - heard, limit)
 
     def _refuse_tracks(self, reason: str, detail: str) -> None:
         self.counters.refused_tracks[reason] += 1
@@ -364,6 +387,9 @@ class PayloadApp:
         assert isinstance(msg, wire.TrackBatch)
         if msg.uav_id == self.uav_id:
             return  # our own publication, kept from the tracker directly
+        if msg.kind == "local" and msg.uav_id in self._alive:
+            self._peer_heard[msg.uav_id] = self.wall()  # heard, even if refused below
+            self._peer_silent.discard(msg.uav_id)
         owner = msg.track_id >> np.uint64(UAV_SHIFT)
         if msg.kind == "local" and (owner != msg.uav_id).any():
             # local ids carry their UAV (payload.tracking.ids): another UAV's ids would collide in fusion
@@ -633,7 +659,8 @@ class PayloadApp:
             f"stale_pose={c.stale_pose_batches}[{_summary(c.stale_reasons)}] "
             f"tracks_local={c.tracks_local} tracks_fused={c.tracks_fused} "
             f"peers={len(self._alive)}{sorted(self._alive)} fusing={list(fusing)} "
-            f"peer_batches={c.peer_batches} peer_refused={_summary(c.refused_tracks)} "
+            f"peer_batches={c.peer_batches} peer_silent={c.peer_silent} "
+            f"peer_refused={_summary(c.refused_tracks)} "
             f"published_local={c.local_published} published_fused={c.fused_published} "
             f"zenoh_dropped={bus['dropped']} errors={_summary(c.errors)} "
             f"loop_max_ms={1e3 * self._loop_max_s:.0f} security={process_reporter().totals()}"

@@ -1,0 +1,155 @@
+"""payload.app's peer-silence detector (issue 7): a peer whose liveliness token is present but whose local
+track batches stopped for > PEER_SILENT_FACTOR x fusion.peer_timeout_s (wall) is counted ``peer_silent``
+and logged once per episode as a WARNING naming it; a batch or the token's going ends the episode.
+Driven step by step with a fake link and a fake wall clock, as tests/payload/test_app.py."""
+
+from __future__ import annotations
+
+import logging
+import os
+
+import numpy as np
+import pytest
+
+from payload import keys, wire
+from payload.adapters.sd_notify import Notifier
+from payload.adapters.zenoh_bus import AliveEvent, Received
+from payload.app import LOGGER_NAME, PEER_SILENT_FACTOR, PayloadApp
+from payload.config import parse_config
+from payload.tracking.ids import make_track_id
+
+SWARM = f"sil{os.getpid() % 100000}"
+PEER_TIMEOUT_S = 2.0
+LIMIT_S = PEER_SILENT_FACTOR * PEER_TIMEOUT_S
+
+
+class FakeLink:
+    state = "up"
+
+    def poll(self) -> int:
+        return 0
+
+    def send_statustext(self, text: str, severity: int) -> bool:
+        return True
+
+    def counters_snapshot(self) -> dict[str, int]:
+        return {}
+
+    def close(self) -> None:
+        pass
+
+
+class Wall:
+    def __init__(self):
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+@pytest.fixture
+def app(tmp_path):
+    cfg = parse_config(
+        {
+            "uav": {"id": 1, "swarm": SWARM},
+            "mavlink": {"url": "udpin:127.0.0.1:14550"},
+            "pose": {"mount": "earth"},
+            "fusion": {"peer_timeout_s": PEER_TIMEOUT_S},
+            "zenoh": {"listen": [], "connect": [], "gossip_scouting": False},
+            "process": {"state_directory": str(tmp_path / "state")},
+        }
+    )
+    wall = Wall()
+    a = PayloadApp(cfg, link_factory=lambda c, p, log: FakeLink(), notifier=Notifier({}), wall=wall)
+    a._start()
+    a.fake_wall = wall
+    yield a
+    a._shutdown()
+
+
+def alive(app: PayloadApp, uav: int, present: bool) -> None:
+    app._on_alive(AliveEvent(keys.alive_key(SWARM, "payload", f"uav{uav}"), present, 0.0))
+
+
+def batch(app: PayloadApp, uav: int, t_s: float, kind: str = "local") -> None:
+    msg = wire.TrackBatch(
+        uav_id=uav,
+        kind=kind,
+        t_s=t_s,
+        track_id=make_track_id(uav, 0, np.array([5])),
+        state=np.zeros((1, 6)),
+        covariance=np.eye(6)[None],
+    )
+    app._on_tracks(Received(keys.tracks_key(SWARM, uav, kind), wire.encode(msg), 0.0))
+
+
+def warnings_about(caplog, uav: int) -> list[str]:
+    return [r.getMessage() for r in caplog.records
+            if r.levelno == logging.WARNING and f"peer uav {uav} silent" in r.getMessage()]
+
+
+def test_fusion_peer_timeout_is_what_the_fixture_set(app):
+    assert app.config.fusion.fusion.peer_timeout_s == PEER_TIMEOUT_S
+
+
+def test_a_live_peer_whose_batches_stop_is_counted_and_logged_once_per_episode(app, caplog):
+    caplog.set_level(logging.WARNING, logger=LOGGER_NAME)
+    alive(app, 2, True)
+    for k in range(5):  # batches every second: never silent
+        app.fake_wall.t += 1.0
+        batch(app, 2, 0.5 * k)
+        app.step()
+    assert app.counters.peer_silent == 0 and not warnings_about(caplog, 2)
+    app.fake_wall.t += LIMIT_S - 0.1  # just under the limit: not yet
+    app.step()
+    assert app.counters.peer_silent == 0
+    app.fake_wall.t += 0.2
+    app.step()
+    assert app.counters.peer_silent == 1
+    logged = warnings_about(caplog, 2)
+    assert len(logged) == 1 and "token present" in logged[0]
+    for _ in range(10):  # the same episode: neither counted nor logged again
+        app.fake_wall.t += 5.0
+        app.step()
+    assert app.counters.peer_silent == 1 and len(warnings_about(caplog, 2)) == 1
+    assert "peer_silent=1" in app.status_line()
+    batch(app, 2, 10.0)  # a batch ends the episode; a new silence is a new one
+    app.step()
+    app.fake_wall.t += LIMIT_S + 0.1
+    app.step()
+    assert app.counters.peer_silent == 2 and len(warnings_about(caplog, 2)) == 2
+
+
+def test_a_live_peer_that_never_sends_is_silent_from_its_join(app, caplog):
+    caplog.set_level(logging.WARNING, logger=LOGGER_NAME)
+    alive(app, 3, True)
+    app.fake_wall.t += LIMIT_S + 0.1
+    app.step()
+    assert app.counters.peer_silent == 1 and len(warnings_about(caplog, 3)) == 1
+
+
+def test_fused_batches_do_not_count_as_heard_and_a_gone_token_ends_the_watch(app):
+    alive(app, 2, True)
+    for _ in range(4):  # only fused batches (label hints): its local tracks are what fusion needs
+        app.fake_wall.t += 0.5 * LIMIT_S
+        batch(app, 2, app.fake_wall.t - 1000.0, kind="fused")
+        app.step()
+    assert app.counters.peer_silent == 1
+    alive(app, 2, False)  # left: no longer watched, however long
+    app.fake_wall.t += 10 * LIMIT_S
+    app.step()
+    assert app.counters.peer_silent == 1
+    alive(app, 2, True)  # back: watched from its join again
+    app.fake_wall.t += 0.5 * LIMIT_S
+    app.step()
+    assert app.counters.peer_silent == 1
+    app.fake_wall.t += 0.5 * LIMIT_S + 0.1
+    app.step()
+    assert app.counters.peer_silent == 2
+
+
+def test_silence_needs_the_token_batches_of_a_peer_not_alive_are_not_watched(app):
+    batch(app, 4, 1.0)  # no token: its batches do not count for fusion, and no silence is watched
+    app.fake_wall.t += 10 * LIMIT_S
+    app.step()
+    assert app.counters.peer_silent == 0 and 4 not in app._peer_heard
