@@ -8,9 +8,10 @@ One loop on one thread (zenoh callbacks only queue, payload.adapters.zenoh_bus):
 2. **One ground picture.** The fused track ids are global (payload.tracking.track_fusion: every UAV
    gives the same vehicle the same id), so the same id from several UAVs is one vehicle. Per track
    the estimates are kept in time order and an estimate not after the track's newest one (the same
-   (id, t) from another UAV, or a late one) is a duplicate, counted and dropped. A batch whose
-   every estimate is a duplicate (read from its header and ids, groundlink.adapters.zenoh_in
-   ``peek_fused``) is counted and dropped before it is decoded: its records are never validated.
+   (id, t) from another UAV, or a late one) is a duplicate, counted and dropped. Duplicates are
+   found from the batch's header and ids (groundlink.adapters.zenoh_in ``peek_fused``) and dropped
+   before decoding: their records are never decoded nor validated, a batch of duplicates only is
+   just counted, and of the others only the new estimates are decoded (``select_records``).
 3. **The chain, online on the message clock** (groundlink.chain ``live_steps``: the tracks of one
    batch stepped together, those due to decide decided in one batched run): fixed-lag smoothing
    of the fused estimates, modes, mode strings, behaviour rules and alert extraction at each
@@ -58,7 +59,7 @@ import pymap3d
 
 from groundlink.adapters.mavlink_out import MavlinkOut
 from groundlink.adapters.zenoh_alerts import ZenohAlerts
-from groundlink.adapters.zenoh_in import FusedHead, FusedTracksIn, decode_fused, peek_fused
+from groundlink.adapters.zenoh_in import FusedHead, FusedTracksIn, decode_fused, peek_fused, select_records
 from groundlink.alerting import Alerter
 from groundlink.alerts import LEVEL_RANK, RaisedBehaviour, RepeatFilter
 from groundlink.chain import Alert as ChainAlert
@@ -291,38 +292,39 @@ class GroundLinkApp:
 
     def on_sample(self, key: str, payload: bytes) -> None:
         """One received sample: decode, check, take its tracks into the picture, close stale tracks
-        (a batch of duplicates only is dropped undecoded, module doc step 2)."""
+        (duplicates dropped before decoding, module doc step 2)."""
+        c = self.counters
         head = peek_fused(key, payload, self.swarm)
-        if head is not None and self._all_duplicates(head):
-            c = self.counters
+        dup = None if head is None else self._duplicate_rows(head)
+        n_dup = 0 if dup is None else int(dup.sum())
+        if n_dup and n_dup == dup.size:  # duplicates only: what on_batch would count, nothing else
             c.batches += 1
-            c.duplicates += len(head.track_id)
+            c.duplicates += n_dup
             self._behind = []
             self.close_stale()
             return
+        if n_dup:
+            payload = select_records(payload, np.flatnonzero(~dup))
         try:
             msg = decode_fused(key, payload, self.swarm)
         except (wire.WireError, keys.KeySpaceError) as err:
             self._refuse(str(err.reason), f"{key}: {err}")
             return
+        c.duplicates += n_dup
         try:
             self.on_batch(msg)
         except Exception as exc:  # noqa: BLE001 -- one bad batch must not stop the ground link
             self._error("batch", exc)
 
-    def _all_duplicates(self, head: FusedHead) -> bool:
-        """Every estimate of a non-empty batch not after its track's newest one, and the batch not late
-        (what :meth:`on_batch` would count as duplicates only, touching nothing else)."""
+    def _duplicate_rows(self, head: FusedHead) -> np.ndarray | None:
+        """(n,) bool: the estimates of the batch not after their track's newest one (what
+        :meth:`on_batch` counts as duplicates); None for an empty or late batch (on_batch decides)."""
         t = head.t_s
         if (not len(head.track_id) or self.t_latest_s is None
                 or t < self.t_latest_s - self.config.tracks.timeout_s):
-            return False
+            return None
         tracks = self.tracks
-        for tid in head.track_id.tolist():
-            tr = tracks.get(tid)
-            if tr is None or t > tr.last_t_s:
-                return False
-        return True
+        return np.array([tid in tracks and t <= tracks[tid].last_t_s for tid in head.track_id.tolist()])
 
     def on_batch(self, batch: wire.TrackBatch) -> None:
         """The tracks of one fused batch (module doc, steps 2-6)."""
@@ -377,8 +379,7 @@ class GroundLinkApp:
             idx = np.array(kept)
             st = batch.state[idx]
             try:
-                ids = [int(batch.track_id[j]) for j in kept]
-                self.record.add_fused_batch(t, ids, st[:, [0, 3]], st[:, [1, 4]])
+                self.record.add_fused_batch(t, batch.track_id[idx].tolist(), st[:, [0, 3]], st[:, [1, 4]])
             except Exception as exc:  # noqa: BLE001 -- the history is not worth stopping the alerts for
                 self._error("record_history", exc)
         self.close_stale()

@@ -13,8 +13,8 @@ the alerts key for other sessions' samples, and each is a rogue alert, refused (
 reported once (``alert_foreign``) as :meth:`FusedTracksIn.drain` runs.
 
 :func:`peek_fused` reads a fused batch's header and track ids without decoding or validating its
-records, so that the ground link can drop a batch whose every estimate another UAV already gave
-(the same global ids at the same time) before paying for its decoding.
+records, so that the ground link can drop the estimates another UAV already gave (the same global
+ids at the same time) before paying for their decoding; :func:`select_records` keeps the others.
 """
 
 from __future__ import annotations
@@ -27,10 +27,10 @@ from payload import keys, wire
 from payload.adapters.zenoh_bus import Bus, Received
 from payload.security_events import SecurityReporter
 from payload.wire.errors import Reason, WireError
-from payload.wire.header import HEADER_SIZE, MAX_T_S, MSG_TRACKS, as_buffer, parse_header
+from payload.wire.header import HEADER_DTYPE, HEADER_SIZE, MAX_T_S, MSG_TRACKS, as_buffer, parse_header
 from payload.wire.tracks import KIND_FUSED, MAX_TRACKS, TRACK_DTYPE, TRACK_RECORD_SIZE
 
-__all__ = ["FusedHead", "FusedTracksIn", "decode_fused", "peek_fused"]
+__all__ = ["FusedHead", "FusedTracksIn", "decode_fused", "peek_fused", "select_records"]
 
 
 @dataclass(frozen=True)
@@ -60,6 +60,17 @@ def peek_fused(key: str, payload: bytes, swarm: str) -> FusedHead | None:
         return None
     ids = np.frombuffer(buf, dtype=TRACK_DTYPE, count=int(header["count"]), offset=HEADER_SIZE)["track_id"]
     return FusedHead(uav, t, ids)
+
+
+def select_records(payload: bytes, rows: np.ndarray) -> bytes:
+    """The track batch ``payload`` (its header already read by :func:`peek_fused`) with only its records
+    ``rows`` (k,) (indices, in order), the header's count set to k: the same message as publishing
+    those tracks alone, to decode and validate just them."""
+    buf = as_buffer(payload)
+    header = np.frombuffer(buf, dtype=HEADER_DTYPE, count=1).copy()
+    recs = np.frombuffer(buf, dtype=TRACK_DTYPE, count=int(header[0]["count"]), offset=HEADER_SIZE)
+    header[0]["count"] = len(rows)
+    return header.tobytes() + recs[np.asarray(rows, dtype=np.intp)].tobytes()
 
 
 def decode_fused(key: str, payload: bytes, swarm: str) -> wire.TrackBatch:

@@ -224,25 +224,31 @@ def _bad_status(payload: bytes, j: int = 0) -> bytes:
     return bytes(b)
 
 
-def test_a_batch_of_duplicates_only_is_counted_and_dropped_undecoded(small):
+def test_duplicates_are_counted_and_dropped_undecoded(small):
     """UAV 2's copy of UAV 1's batch: counted as before (batches, duplicates), its records never
-    decoded (a defect in them goes unseen); a batch with one new estimate is decoded as ever."""
+    decoded (a defect in them goes unseen); of a batch with new estimates only those are decoded."""
     app, gcs, db = small
     app.on_sample(fused_key(1), wire.encode(one_batch(uav=1, t=1.0, ids=(5, 6))))
     c = app.counters
     app.on_sample(fused_key(2), _bad_status(wire.encode(one_batch(uav=2, t=1.0, ids=(6, 5)))))
     assert (c.batches, c.estimates, c.duplicates, sum(c.refused.values())) == (2, 2, 2, 0)
     assert {tid: tr.seen_by for tid, tr in app.tracks.items()} == {5: 1, 6: 1}
-    # one estimate not yet taken (track 7 new): the whole batch is decoded, its defect refused
-    app.on_sample(fused_key(2), _bad_status(wire.encode(one_batch(uav=2, t=1.0, ids=(5, 7)))))
-    assert c.refused["bad_flags"] == 1 and 7 not in app.tracks
-    app.on_sample(fused_key(2), wire.encode(one_batch(uav=2, t=1.0, ids=(5, 7))))
+    # track 7 new: decoded alone, so a defect in its record refuses the batch (nothing counted) ...
+    app.on_sample(fused_key(2), _bad_status(wire.encode(one_batch(uav=2, t=1.0, ids=(5, 7))), j=1))
+    assert c.refused["bad_flags"] == 1 and 7 not in app.tracks and (c.batches, c.duplicates) == (2, 2)
+    # ... one in the duplicate's record goes unseen: track 7 taken, track 5's copy counted
+    app.on_sample(fused_key(2), _bad_status(wire.encode(one_batch(uav=2, t=1.0, ids=(5, 7))), j=0))
     assert (c.batches, c.estimates, c.duplicates) == (3, 3, 3) and app.tracks[7].seen_by == 2
+    assert c.refused["bad_flags"] == 1
+    # the next time: new estimates of every track from UAV 3, all decoded and taken
+    app.on_sample(fused_key(3), wire.encode(one_batch(uav=3, t=2.0, ids=(7, 5, 6))))
+    assert (c.batches, c.estimates, c.duplicates) == (4, 6, 3)
+    assert {tid: (tr.seen_by, tr.last_t_s) for tid, tr in app.tracks.items()} == {
+        5: (3, 2.0), 6: (3, 2.0), 7: (3, 2.0)}
     # a key that does not match the header is never peeked past: refused as before
-    app.on_sample(fused_key(3), wire.encode(one_batch(uav=2, t=1.0, ids=(5, 6))))
-    assert c.refused["key_mismatch"] == 1 and c.batches == 3
-    assert [len(app.record.track_history(t).t_s) for t in (5, 6, 7)] == [1, 1, 1]
-
+    app.on_sample(fused_key(3), wire.encode(one_batch(uav=2, t=2.5, ids=(5, 6))))
+    assert c.refused["key_mismatch"] == 1 and c.batches == 4
+    assert [len(app.record.track_history(t).t_s) for t in (5, 6, 7)] == [2, 2, 2]
 
 def test_tracks_close_on_the_message_clock(small):
     app, gcs, db = small
