@@ -2,6 +2,7 @@
 
     python -m bench.lane_changes [--seeds 40] [--normal 40] [--noise-scale 1.0] [--profile default]
                                  [--behaviours default] [--conversion paper|ground]
+                                 [--timing-scale 0.6,0.8,1,1.25,1.5]
     python -m bench.lane_changes --limit [--seeds 200] [--conversion paper|ground]
     python -m bench.lane_changes --calibrate [--normal 96]
 
@@ -17,6 +18,11 @@ Reported: the share of ``weaving`` runs (Section 6.3, at 12 m/s and at 18 m/s, s
 per run) flagged ``worrying`` within 15 s of the manoeuvre's start, its latency, and the lane-change
 events (runs of '2' / '7') and worrying alerts per vehicle-hour on ``normal_drive`` (ordinary lane
 changes, turns, stops at lights; no manoeuvre of interest). Last line: one JSON object.
+
+``--timing-scale`` (one scale or a comma-separated list) runs weaves quicker or slower than Section 6.3's
+(:func:`scaled_timing`: the out-and-back dwell, 4 s, and the gap before the other side, 3.5 s, times the
+scale; each lane change still lasts 2 s), the detection window stretched to the weave's end + 1.5 s when it
+outlasts 15 s: how detection falls off away from the paper's timings (one row per scale and speed).
 
 ``--calibrate`` measures the default detectors' noise scales on normal traffic (:func:`calibrate`): the
 profile's ``error_inflation`` and the behaviour library's ``weave_*`` noise model.
@@ -119,10 +125,36 @@ def worrying_times(rec, t_s: np.ndarray) -> np.ndarray:
     return np.array([t_s[k] for k, per in enumerate(rec.raised) if any(r.level == "worrying" for r in per)])
 
 
+PAPER_LEFT_AT_S, PAPER_DWELL_S, PAPER_GAP_S, CHANGE_S, PAPER_ABRUPT_AT_S = 31.5, 4.0, 3.5, 2.0, 50.0
+"""Section 6.3's weave (sitl.traffic.scenarios.weaving's defaults): left at 31.5 s, back 4 s later, right
+3.5 s after that and back 4 s later, lane changes of 2 s, the abrupt one at 50 s."""
+
+
+def scaled_timing(scale: float, within_s: float = 15.0) -> tuple[dict, float]:
+    """Section 6.3's weave with its dwell (4 s) and gap (3.5 s) times ``scale``: the options of
+    sitl.traffic.scenarios.weaving and the detection window after the start (``within_s``, stretched to
+    the weave's end + the paper's 1.5 s slack when the weave outlasts it). The abrupt lane change stays at
+    50 s unless the weave ends less than 5 s before (then 5 s after its end, as in the paper's 45 s / 50 s).
+
+    Raises:
+        ValueError: a scale <= 0.
+    """
+    if not scale > 0:
+        raise ValueError(f"timing_scale={scale!r}: must be > 0")
+    dwell, gap = PAPER_DWELL_S * scale, PAPER_GAP_S * scale
+    right = PAPER_LEFT_AT_S + dwell + gap
+    end = right + dwell + CHANGE_S
+    slack = within_s - (PAPER_DWELL_S * 2 + PAPER_GAP_S + CHANGE_S)
+    opts = {"left_at_s": PAPER_LEFT_AT_S, "right_at_s": right, "back_after_s": dwell,
+            "abrupt_at_s": max(PAPER_ABRUPT_AT_S, end + 5.0)}
+    return opts, max(within_s, end - PAPER_LEFT_AT_S + slack)
+
+
 def measure_weaving(n: int, speed_mps: float, profile="default", behaviours="default",
                     start_s: float = 31.5, within_s: float = 15.0, noise_scale: float = 1.0,
-                    conversion: str = "ground") -> dict:
-    _, est = weaving_runs(n, speed_mps, noise_scale=noise_scale, conversion=conversion)
+                    conversion: str = "ground", timing_scale: float = 1.0) -> dict:
+    opts, within_s = scaled_timing(timing_scale, within_s)
+    _, est = weaving_runs(n, speed_mps, noise_scale=noise_scale, conversion=conversion, **opts)
     hits, lat = 0, []
     for i in range(n):
         rec = recognise(est.t_s, est.xy[i], profile, behaviours, est.states[i], est.covs[i])
@@ -131,8 +163,8 @@ def measure_weaving(n: int, speed_mps: float, profile="default", behaviours="def
         if w.size:
             hits += 1
             lat.append(float(w[0] - start_s))
-    return {"speed_mps": speed_mps, "runs": n, "detection_rate": hits / n,
-            "latency_s": float(np.median(lat)) if lat else None}
+    return {"speed_mps": speed_mps, "timing_scale": timing_scale, "within_s": within_s, "runs": n,
+            "detection_rate": hits / n, "latency_s": float(np.median(lat)) if lat else None}
 
 
 def measure_normal(n: int, profile="default", behaviours="default", duration_s: float = 300.0,
@@ -270,10 +302,18 @@ def main(argv=None) -> int:
     ap.add_argument("--conversion", choices=CONVERSIONS, default=None,
                     help="detection to ground plane (bench.table1.ground_measurements); default: paper for "
                          "--profile paper, ground (the project's chain) otherwise")
+    ap.add_argument("--timing-scale", default="1",
+                    help="weave dwell and gap times this (comma-separated: a row each; 1: Section 6.3)")
     ap.add_argument("--limit", action="store_true", help="measure the information limit instead")
     ap.add_argument("--calibrate", action="store_true",
                     help="measure the detectors' noise scales on --normal runs of normal traffic instead")
     a = ap.parse_args(argv)
+    try:
+        scales = [float(x) for x in a.timing_scale.split(",")]
+        for sc in scales:
+            scaled_timing(sc)
+    except ValueError as e:
+        ap.error(f"--timing-scale {a.timing_scale!r}: {e}")
     conv = a.conversion or default_conversion(a.profile)
     if a.limit:
         print(json.dumps(information_limit(a.seeds, conversion=conv)))
@@ -283,12 +323,13 @@ def main(argv=None) -> int:
         return 0
     ns = a.noise_scale
     out = {"noise_scale": ns, "conversion": conv,
-           "weaving": [measure_weaving(a.seeds, v, a.profile, a.behaviours, noise_scale=ns, conversion=conv)
-                       for v in (12.0, 18.0)],
+           "weaving": [measure_weaving(a.seeds, v, a.profile, a.behaviours, noise_scale=ns, conversion=conv,
+                                       timing_scale=sc) for sc in scales for v in (12.0, 18.0)],
            "normal": measure_normal(a.normal, a.profile, a.behaviours, noise_scale=ns, conversion=conv)}
     print(f"conversion: {conv}")
     for row in out["weaving"]:
-        print(f"weaving at {row['speed_mps']:4.1f} m/s: flagged worrying within 15 s in "
+        print(f"weaving x{row['timing_scale']:g} at {row['speed_mps']:4.1f} m/s: flagged worrying within "
+              f"{row['within_s']:g} s in "
               f"{row['detection_rate']:.0%} of {row['runs']} runs, median latency {row['latency_s']} s")
     nr = out["normal"]
     print(f"normal traffic ({nr['hours']} vehicle-h): {nr['worrying_per_hour']:.1f} worrying alerts/h, "

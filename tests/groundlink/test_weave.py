@@ -195,3 +195,41 @@ def test_an_overtake_is_explained_better_by_the_pair_rival():
     z_p, _ = weave_evidence(xy[None], pairs)
     assert abs(z_p[0]) > 0.8 * abs(weave_evidence(xy[None], single)[0][0])
     assert abs(z_p[0]) > 1.25 * abs(z_w[0])  # the joint test's rival ratio 0.8 refuses it
+
+
+def _scaled_weave_lateral(K: int, start_s: float, scale: float) -> np.ndarray:
+    """Section 6.3's weave with its dwell (4 s) and gap (3.5 s) times ``scale``, 2 s lane changes."""
+    t = DT * np.arange(K)
+    out = np.zeros(K)
+    for sign, at in ((1, 0.0), (-1, 4.0 * scale), (-1, 7.5 * scale), (1, 11.5 * scale)):
+        u = np.clip((t - start_s - at) / 2.0, 0.0, 1.0)
+        out += sign * 3.5 * u**3 * (10 - 15 * u + 6 * u**2)
+    return out
+
+
+def test_default_template_bank_catches_a_slower_weave_the_single_template_misses():
+    """The default library's nine templates (weave_spread_s; default.toml gives the measured fall-off):
+    at 0.3 of the paper's noise a weave 1.5 times slower than Section 6.3's (dwell 6 s) passes the weaving
+    rule's threshold, with Section 6.3's template alone it does not; quicker and slower weaves pass too."""
+    rng = np.random.default_rng(11)
+    lib = load_library("default")
+    p = lib.features
+    assert p.weave_spread_s > 0
+    (rule,) = [r for r in lib.rules if r.name == "weaving"]
+    threshold = rule.when[0].min
+    K = 140
+    g = np.exp(-0.5 * (np.arange(-8, 9) * DT / 1.7) ** 2)
+    noise = np.convolve(rng.normal(0.0, 0.3, K + 16), g / np.linalg.norm(g), mode="valid")[:K]
+    t = DT * np.arange(K)
+    single = FeatureParams(**{**p.__dict__, "weave_spread_s": 0.0})
+    for scale, single_passes in ((0.8, None), (1.0, True), (1.25, None), (1.5, False)):
+        lateral = np.convolve(np.pad(_scaled_weave_lateral(K, 31.5, scale), 8, mode="edge"), g / g.sum(),
+                              mode="valid")
+        kin = _kin(_track(lateral + noise))
+        in_window = (t >= 31.5) & (t <= 31.5 + 11.5 * scale + 3.5)
+        z = compute("weave_z", kin, 46, p)
+        assert z[in_window].max() >= threshold, scale
+        assert z[t < 31.5].max() < threshold
+        if single_passes is not None:
+            assert (compute("weave_z", kin, 46, single)[in_window].max() >= threshold) == single_passes, scale
+    assert compute("weave_z", _kin(_track(noise)), 46, p).max() < threshold
