@@ -84,10 +84,10 @@ def test_straight_driving_raises_no_worrying_alert_at_030_of_the_papers_noise(sp
 
 def test_straight_driving_false_worrying_share_at_the_papers_noise():
     """At the paper's noise a weave is ~4.2 std of the smoothed track's evidence (bench.lane_changes
-    --limit), so catching 95% of weaves (the joint test's threshold 2.4, groundlink.maths.weave) lets noise
-    alone raise a false worrying alert on some straight drives: 14-18% of 65 s drives, measured (seeds
-    100-139 and 2000-2039, both speeds). Asserted: at most a fifth of 80 drives, and the per-step
-    lane-change events stay rare."""
+    --limit), so catching 95% of weaves (the joint test, groundlink.maths.weave) lets noise alone raise
+    a false worrying alert on some straight drives: 8 of these 80 65 s drives with the nine templates at
+    2.7, 14 with one at 2.4 (seeds 100-139, both speeds). Asserted: at most a fifth of 80 drives, and
+    the per-step lane-change events stay rare."""
     runs = 0
     spurious = 0
     for speed in (12.0, 18.0):
