@@ -86,7 +86,7 @@ def test_straight_driving_false_worrying_share_at_the_papers_noise():
     """At the paper's noise a weave is ~4.2 std of the smoothed track's evidence (bench.lane_changes
     --limit), so catching 95% of weaves (the joint test, groundlink.maths.weave) lets noise alone raise
     a false worrying alert on some straight drives: 8 of these 80 65 s drives with the nine templates at
-    2.7, 14 with one at 2.4 (seeds 100-139, both speeds). Asserted: at most a fifth of 80 drives, and
+    2.7, 14 with one at 2.4 (seeds 100-139, both speeds). Asserted: at most 12 of the 80 drives, and
     the per-step lane-change events stay rare."""
     runs = 0
     spurious = 0
@@ -96,7 +96,7 @@ def test_straight_driving_false_worrying_share_at_the_papers_noise():
             rec = _recognise(est, i)
             runs += bool(worrying_times(rec, est.t_s).size)
             spurious += events(rec.modes, LEFT_LANE_CHANGE) + events(rec.modes, RIGHT_LANE_CHANGE)
-    assert runs <= 16
+    assert runs <= 12
     assert spurious <= 24  # of 80 drives (~1.4 h): a spurious lane change every few minutes at most
 
 
