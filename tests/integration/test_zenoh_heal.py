@@ -13,9 +13,9 @@ Measured (2026-12-13, eclipse-zenoh 1.10.2, default settings; /tmp drivers of th
 cut per run): after a 30 s cut 0 of 4 runs left a direction silent; after an 8-10 s cut 1 of 21 (UAV 2
 and 3 silent both ways for good, UAV 2 still holding UAV 3's liveliness token) and 2 more splits that
 mended themselves within 3 s ("Route data with unknown scope" in zenoh's log): a reconnect merged into
-a transport still open on the other side (eclipse-zenoh/zenoh#2806, open). This test (3 cuts), 6 runs (3 default
-settings, gossip off, gossip auto-connecting to routers only, a 3 s lease): 2 split for good (one
-default; the 3 s lease, UAV 2 and 3 both ways). No Zenoh setting tried mended it (module report,
+a transport still open on the other side (eclipse-zenoh/zenoh#2806, open). This test (3 cuts), 6 runs
+(3 default settings, gossip off, gossip auto-connecting to routers only, a 3 s lease): 2 split for
+good (one default; the 3 s lease, UAV 2 and 3 both ways). No Zenoh setting tried mended it (module report,
 issue 7): hence ``xfail`` (not strict) until one does; it runs, and an XPASS is the usual outcome.
 
 ``GW_HEAL_ZENOH``: JSON of ``ZenohSettings.extra`` paths (plus ``"gossip": false``) for the peers, to try
