@@ -22,7 +22,6 @@ e.g. ``"tracks.timeout_s: -1.0: must be > 0.0"``.
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +37,10 @@ from payload.config import (
     ConfigError,
     OriginSection,
     ZenohSection,
+    check_bool,
+    check_number,
+    check_str,
+    error_reason,
     parse_toml_text,
     read_config_text,
     section_tables,
@@ -65,42 +68,8 @@ ROI_LEVELS = ("suspicious", "worrying")
 # ----------------------------------------------------------------------------- value checks
 
 
-def _number(name: str, v: object, lo: float | None = None, hi: float | None = None, *,
-            lo_open: bool = False, integer: bool = False) -> float | int:
-    kind = "an integer" if integer else "a number"
-    ok_type = isinstance(v, int) if integer else isinstance(v, int | float)
-    if isinstance(v, bool) or not ok_type:
-        raise ConfigError(name, v, f"must be {kind}")
-    if not integer and not math.isfinite(v):
-        raise ConfigError(name, v, "must be finite")
-    if lo is not None and (v <= lo if lo_open else v < lo):
-        raise ConfigError(name, v, f"must be {'>' if lo_open else '>='} {lo}")
-    if hi is not None and v > hi:
-        raise ConfigError(name, v, f"must be <= {hi}")
-    return int(v) if integer else float(v)
-
-
 def _set_number(obj: object, section: str, name: str, lo=None, hi=None, **kw) -> None:
-    object.__setattr__(obj, name, _number(f"{section}.{name}", getattr(obj, name), lo, hi, **kw))
-
-
-def _bool(name: str, v: object) -> bool:
-    if not isinstance(v, bool):
-        raise ConfigError(name, v, "must be true or false")
-    return v
-
-
-def _str(name: str, v: object) -> str:
-    if not isinstance(v, str):
-        raise ConfigError(name, v, "must be a string")
-    return v
-
-
-def _reason(exc: Exception) -> str:
-    """The reason part of another module's ValueError (``"f=v: reason"`` -> ``"reason"``)."""
-    text = str(exc)
-    head, sep, tail = text.partition(": ")
-    return tail if sep and "=" in head else text
+    object.__setattr__(obj, name, check_number(f"{section}.{name}", getattr(obj, name), lo, hi, **kw))
 
 
 # ----------------------------------------------------------------------------- sections
@@ -115,7 +84,7 @@ class SwarmSection:
 
     def __post_init__(self) -> None:
         try:
-            swarm_prefix(_str("swarm.name", self.name))
+            swarm_prefix(check_str("swarm.name", self.name))
         except KeySpaceError as exc:
             raise ConfigError("swarm.name", self.name, exc.why) from None
 
@@ -147,8 +116,8 @@ class MavlinkSection:
     signing_allow_unsigned: bool = False
 
     def __post_init__(self) -> None:
-        _bool("mavlink.signing_allow_unsigned", self.signing_allow_unsigned)
-        _str("mavlink.gcs_signing_key_file", self.gcs_signing_key_file)
+        check_bool("mavlink.signing_allow_unsigned", self.signing_allow_unsigned)
+        check_str("mavlink.gcs_signing_key_file", self.gcs_signing_key_file)
         _set_number(self, "mavlink", "gcs_signing_link_id", 0, 255, integer=True)
         object.__setattr__(self, "_gcs_signing", self._signing(
             "mavlink.gcs_signing_key_file", self.gcs_signing_key_file, self.gcs_signing_link_id))
@@ -157,16 +126,16 @@ class MavlinkSection:
             raise ConfigError("mavlink.gcs_urls", self.gcs_urls, why)
         for i, url in enumerate(self.gcs_urls):
             try:
-                parse_mavlink_url(_str(f"mavlink.gcs_urls[{i}]", url), f"gcs_urls[{i}]")
+                parse_mavlink_url(check_str(f"mavlink.gcs_urls[{i}]", url), f"gcs_urls[{i}]")
             except ValueError as exc:
                 if isinstance(exc, ConfigError):
                     raise
-                raise ConfigError(f"mavlink.gcs_urls[{i}]", url, _reason(exc)) from None
+                raise ConfigError(f"mavlink.gcs_urls[{i}]", url, error_reason(exc)) from None
         object.__setattr__(self, "gcs_urls", tuple(self.gcs_urls))
         if isinstance(self.uavs, str) or not isinstance(self.uavs, list | tuple):
             raise ConfigError("mavlink.uavs", self.uavs, "must be a list of tables [[mavlink.uavs]]")
         object.__setattr__(self, "uavs", tuple(self._uav(i, u, self) for i, u in enumerate(self.uavs)))
-        _bool("mavlink.roi", self.roi)
+        check_bool("mavlink.roi", self.roi)
         if self.roi_level not in ROI_LEVELS:
             raise ConfigError("mavlink.roi_level", self.roi_level, f"must be one of {', '.join(ROI_LEVELS)}")
         _set_number(self, "mavlink", "heartbeat_hz", 0.0, 50.0, lo_open=True)
@@ -178,7 +147,7 @@ class MavlinkSection:
         except ValueError as exc:
             name = str(exc).split("=", 1)[0].split(" ", 1)[0]
             value = getattr(self, name, None) if hasattr(self, name) else None
-            raise ConfigError(f"mavlink.{name}", value, _reason(exc)) from None
+            raise ConfigError(f"mavlink.{name}", value, error_reason(exc)) from None
 
     def _signing(self, where: str, key_file: str, link_id: int) -> SigningSettings | None:
         """A link's signing from its key file (None when empty); a ConfigError naming ``where``."""
@@ -187,7 +156,7 @@ class MavlinkSection:
         try:
             return SigningSettings.from_file(key_file, link_id, self.signing_allow_unsigned, field_name=where)
         except ValueError as exc:
-            raise ConfigError(where, key_file, _reason(exc)) from None
+            raise ConfigError(where, key_file, error_reason(exc)) from None
 
     @staticmethod
     def _uav(i: int, u: object, section: MavlinkSection) -> UavEndpoint:
@@ -203,18 +172,18 @@ class MavlinkSection:
         for key in ("sysid", "url"):
             if key not in u:
                 raise ConfigError(f"{where}.{key}", None, "required (no default)")
-        key_file = _str(f"{where}.signing_key_file", u.get("signing_key_file", ""))
-        link_id = _number(f"{where}.signing_link_id", u.get("signing_link_id", 0), 0, 255, integer=True)
+        key_file = check_str(f"{where}.signing_key_file", u.get("signing_key_file", ""))
+        link_id = check_number(f"{where}.signing_link_id", u.get("signing_link_id", 0), 0, 255, integer=True)
         signing = section._signing(f"{where}.signing_key_file", key_file, link_id)
         try:
-            url = _str(f"{where}.url", u["url"])
+            url = check_str(f"{where}.url", u["url"])
             return UavEndpoint(sysid=u["sysid"], url=url, compid=u.get("compid", 1), signing=signing)
         except ConfigError:
             raise
         except ValueError as exc:
             name = str(exc).split("=", 1)[0].split(".")[-1].split("[")[0]
             name = name if name in ("sysid", "compid") else "url"
-            raise ConfigError(f"{where}.{name}", u.get(name), _reason(exc)) from None
+            raise ConfigError(f"{where}.{name}", u.get(name), error_reason(exc)) from None
 
     def out_config(self) -> MavlinkOutConfig:
         """The :class:`MavlinkOutConfig` of this section."""
@@ -240,8 +209,8 @@ class RecognitionSection:
     sigma_m: float = 1.3
 
     def __post_init__(self) -> None:
-        _str("recognition.profile", self.profile)
-        _str("recognition.behaviours", self.behaviours)
+        check_str("recognition.profile", self.profile)
+        check_str("recognition.behaviours", self.behaviours)
         for name, lo, hi in (("every_samples", 1, 10_000), ("smoother_lag_samples", 0, 10_000),
                              ("history_samples", 0, 1_000_000)):
             _set_number(self, "recognition", name, lo, hi, integer=True)
@@ -274,7 +243,7 @@ class AlertsSection:
 
     def __post_init__(self) -> None:
         _set_number(self, "alerts", "repeat_interval_s", 0.0, 86400.0)
-        _bool("alerts.zenoh", self.zenoh)
+        check_bool("alerts.zenoh", self.zenoh)
 
 
 @dataclass(frozen=True)
@@ -300,7 +269,7 @@ class RecordSection:
     decimate_s: float = 1.0
 
     def __post_init__(self) -> None:
-        if not _str("record.path", self.path):
+        if not check_str("record.path", self.path):
             raise ConfigError("record.path", self.path, "required: the SQLite record file")
         _set_number(self, "record", "decimate_s", 0.0, 3600.0)
 

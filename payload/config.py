@@ -55,6 +55,11 @@ __all__ = [
     "SensorSection",
     "UavSection",
     "ZenohSection",
+    "check_bool",
+    "check_choice",
+    "check_number",
+    "check_str",
+    "error_reason",
     "load_config",
     "parse_config",
     "parse_mavlink_url",
@@ -129,9 +134,10 @@ def parse_toml_text(text: str, field_name: str = "config", value: object = None)
 
 
 # ----------------------------------------------------------------------------- value checks
+# Shared with the ground link's configuration (groundlink.config): one wording for every refusal.
 
 
-def _number(name: str, v: object, lo: float | None = None, hi: float | None = None, *,
+def check_number(name: str, v: object, lo: float | None = None, hi: float | None = None, *,
             lo_open: bool = False, integer: bool = False) -> float | int:
     kind = "an integer" if integer else "a number"
     ok_type = isinstance(v, int) if integer else isinstance(v, int | float)
@@ -146,19 +152,19 @@ def _number(name: str, v: object, lo: float | None = None, hi: float | None = No
     return int(v) if integer else float(v)
 
 
-def _bool(name: str, v: object) -> bool:
+def check_bool(name: str, v: object) -> bool:
     if not isinstance(v, bool):
         raise ConfigError(name, v, "must be true or false")
     return v
 
 
-def _choice(name: str, v: object, choices: tuple[str, ...]) -> str:
+def check_choice(name: str, v: object, choices: tuple[str, ...]) -> str:
     if v not in choices:
         raise ConfigError(name, v, f"must be one of {', '.join(choices)}")
     return v  # type: ignore[return-value]
 
 
-def _str(name: str, v: object) -> str:
+def check_str(name: str, v: object) -> str:
     if not isinstance(v, str):
         raise ConfigError(name, v, "must be a string")
     return v
@@ -172,7 +178,7 @@ def parse_mavlink_url(url: object, field_name: str = "mavlink.url") -> tuple[str
     try:
         return parse_url(url)  # type: ignore[arg-type]
     except ValueError as exc:
-        raise ConfigError(field_name, url, _reason(exc)) from None
+        raise ConfigError(field_name, url, error_reason(exc)) from None
 
 
 # ----------------------------------------------------------------------------- sections
@@ -186,9 +192,9 @@ class UavSection:
     swarm: str = "groundwatch"
 
     def __post_init__(self) -> None:
-        _number("uav.id", self.id, MIN_UAV_ID, MAX_UAV_ID, integer=True)
+        check_number("uav.id", self.id, MIN_UAV_ID, MAX_UAV_ID, integer=True)
         try:
-            swarm_prefix(_str("uav.swarm", self.swarm))
+            swarm_prefix(check_str("uav.swarm", self.swarm))
         except KeySpaceError as exc:
             raise ConfigError("uav.swarm", self.swarm, exc.why) from None
 
@@ -203,9 +209,9 @@ class OriginSection:
     alt_m: float = 120.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "lat_deg", _number("origin.lat_deg", self.lat_deg, -90.0, 90.0))
-        object.__setattr__(self, "lon_deg", _number("origin.lon_deg", self.lon_deg, -180.0, 180.0))
-        object.__setattr__(self, "alt_m", _number("origin.alt_m", self.alt_m, -1000.0, 1.0e5))
+        object.__setattr__(self, "lat_deg", check_number("origin.lat_deg", self.lat_deg, -90.0, 90.0))
+        object.__setattr__(self, "lon_deg", check_number("origin.lon_deg", self.lon_deg, -180.0, 180.0))
+        object.__setattr__(self, "alt_m", check_number("origin.alt_m", self.alt_m, -1000.0, 1.0e5))
 
 
 @dataclass(frozen=True)
@@ -230,26 +236,26 @@ class MavlinkSection:
 
     def __post_init__(self) -> None:
         parse_mavlink_url(self.url)
-        _bool("mavlink.signing_enabled", self.signing_enabled)
-        _bool("mavlink.signing_allow_unsigned", self.signing_allow_unsigned)
-        _str("mavlink.signing_key_file", self.signing_key_file)
-        _number("mavlink.signing_link_id", self.signing_link_id, 0, 255, integer=True)
+        check_bool("mavlink.signing_enabled", self.signing_enabled)
+        check_bool("mavlink.signing_allow_unsigned", self.signing_allow_unsigned)
+        check_str("mavlink.signing_key_file", self.signing_key_file)
+        check_number("mavlink.signing_link_id", self.signing_link_id, 0, 255, integer=True)
         if self.signing_enabled:
             if not self.signing_key_file:
                 raise ConfigError("mavlink.signing_key_file", "", "required when signing_enabled is true")
             self.signing_settings()  # the key file is checked at start (and by --check)
-        _choice("mavlink.clock", self.clock, CLOCKS)
-        _choice("mavlink.position_source", self.position_source, POSITION_SOURCES)
-        _number("mavlink.baud", self.baud, 300, 4_000_000, integer=True)
-        _number("mavlink.system_id", self.system_id, 0, 255, integer=True)
-        _number("mavlink.autopilot_component_id", self.autopilot_component_id, 1, 255, integer=True)
-        _number("mavlink.component_id", self.component_id, 1, 255, integer=True)
+        check_choice("mavlink.clock", self.clock, CLOCKS)
+        check_choice("mavlink.position_source", self.position_source, POSITION_SOURCES)
+        check_number("mavlink.baud", self.baud, 300, 4_000_000, integer=True)
+        check_number("mavlink.system_id", self.system_id, 0, 255, integer=True)
+        check_number("mavlink.autopilot_component_id", self.autopilot_component_id, 1, 255, integer=True)
+        check_number("mavlink.component_id", self.component_id, 1, 255, integer=True)
         for name, hi in (("heartbeat_hz", 50.0), ("stream_hz", 400.0)):
-            v = _number(f"mavlink.{name}", getattr(self, name), 0.0, hi, lo_open=True)
+            v = check_number(f"mavlink.{name}", getattr(self, name), 0.0, hi, lo_open=True)
             object.__setattr__(self, name, v)
         for name in ("link_timeout_s", "statustext_interval_s"):
             object.__setattr__(
-                self, name, _number(f"mavlink.{name}", getattr(self, name), 0.0, 3600.0, lo_open=True)
+                self, name, check_number(f"mavlink.{name}", getattr(self, name), 0.0, 3600.0, lo_open=True)
             )
 
     @property
@@ -296,20 +302,21 @@ class PoseSection:
     capacity: int = 512
 
     def __post_init__(self) -> None:
-        _choice("pose.mount", self.mount, ("gimbal", "fixed", "earth"))
+        check_choice("pose.mount", self.mount, ("gimbal", "fixed", "earth"))
         for name, n in (("mount_q", 4), ("lever_arm_frd_m", 3)):
             v = getattr(self, name)
             if isinstance(v, str) or not isinstance(v, list | tuple) or len(v) != n:
                 raise ConfigError(f"pose.{name}", v, f"must be a list of {n} numbers")
-            object.__setattr__(self, name, tuple(_number(f"pose.{name}[{i}]", x) for i, x in enumerate(v)))
+            object.__setattr__(self, name,
+                               tuple(check_number(f"pose.{name}[{i}]", x) for i, x in enumerate(v)))
         norm = math.sqrt(sum(x * x for x in self.mount_q))
         if abs(norm - 1.0) > 1e-2:
             why = f"must be a unit quaternion (norm {norm:.4g})"
             raise ConfigError("pose.mount_q", list(self.mount_q), why)
         for name, lo_open in (("max_gap_s", True), ("max_extrapolation_s", False), ("max_wait_s", False)):
-            v = _number(f"pose.{name}", getattr(self, name), 0.0, 60.0, lo_open=lo_open)
+            v = check_number(f"pose.{name}", getattr(self, name), 0.0, 60.0, lo_open=lo_open)
             object.__setattr__(self, name, v)
-        _number("pose.capacity", self.capacity, 2, 1_000_000, integer=True)
+        check_number("pose.capacity", self.capacity, 2, 1_000_000, integer=True)
 
 
 @dataclass(frozen=True)
@@ -329,12 +336,12 @@ class ZenohSection:
     tls_access_control: bool = True
 
     def __post_init__(self) -> None:
-        _choice("zenoh.mode", self.mode, MODES)
-        _bool("zenoh.tls_enabled", self.tls_enabled)
-        _bool("zenoh.tls_mtls", self.tls_mtls)
-        _bool("zenoh.tls_access_control", self.tls_access_control)
+        check_choice("zenoh.mode", self.mode, MODES)
+        check_bool("zenoh.tls_enabled", self.tls_enabled)
+        check_bool("zenoh.tls_mtls", self.tls_mtls)
+        check_bool("zenoh.tls_access_control", self.tls_access_control)
         for name in ("tls_ca_file", "tls_cert_file", "tls_key_file"):
-            _str(f"zenoh.{name}", getattr(self, name))
+            check_str(f"zenoh.{name}", getattr(self, name))
         self.tls_settings()
         for name in ("listen", "connect"):
             v = getattr(self, name)
@@ -346,14 +353,15 @@ class ZenohSection:
                 try:
                     check_endpoint(f"{name}[{i}]", ep, listen=name == "listen")
                 except ValueError as exc:
-                    raise ConfigError(f"zenoh.{name}[{i}]", ep, _reason(exc)) from None
-        _bool("zenoh.multicast_scouting", self.multicast_scouting)
-        _bool("zenoh.gossip_scouting", self.gossip_scouting)
+                    raise ConfigError(f"zenoh.{name}[{i}]", ep, error_reason(exc)) from None
+        check_bool("zenoh.multicast_scouting", self.multicast_scouting)
+        check_bool("zenoh.gossip_scouting", self.gossip_scouting)
         try:
             self.settings()
         except ValueError as exc:
             field_name = str(exc).split("=", 1)[0].removeprefix("zenoh.")
-            raise ConfigError(f"zenoh.{field_name}", getattr(self, field_name, None), _reason(exc)) from None
+            raise ConfigError(f"zenoh.{field_name}", getattr(self, field_name, None),
+                              error_reason(exc)) from None
 
     def tls_settings(self) -> TlsSettings | None:
         """The ``tls_*`` fields as TlsSettings (None unless ``tls_enabled``); each file must exist and
@@ -364,7 +372,7 @@ class ZenohSection:
             return TlsSettings(self.tls_ca_file, self.tls_cert_file, self.tls_key_file, mtls=self.tls_mtls)
         except ValueError as exc:
             name = "tls_" + str(exc).split("=", 1)[0].removeprefix("zenoh.tls.")
-            raise ConfigError(f"zenoh.{name}", getattr(self, name, None), _reason(exc)) from None
+            raise ConfigError(f"zenoh.{name}", getattr(self, name, None), error_reason(exc)) from None
 
     def settings(self, swarm: str | None = None) -> ZenohSettings:
         """The bus settings; with TLS, ``tls_access_control`` and ``swarm`` given, zenoh's access control
@@ -400,13 +408,13 @@ class SensorSection:
     sigma_height_m: float = 1.0
 
     def __post_init__(self) -> None:
-        _choice("sensor.conversion", self.conversion, METHODS)
-        _choice("sensor.ground", self.ground, GROUND_MODELS)
+        check_choice("sensor.conversion", self.conversion, METHODS)
+        check_choice("sensor.ground", self.ground, GROUND_MODELS)
         if self.ground_alt_m is not None:
             object.__setattr__(self, "ground_alt_m",
-                               _number("sensor.ground_alt_m", self.ground_alt_m, -1000.0, 1.0e4))
+                               check_number("sensor.ground_alt_m", self.ground_alt_m, -1000.0, 1.0e4))
         object.__setattr__(self, "sigma_height_m",
-                           _number("sensor.sigma_height_m", self.sigma_height_m, 0.0, 1.0e3))
+                           check_number("sensor.sigma_height_m", self.sigma_height_m, 0.0, 1.0e3))
 
     def ground_z_enu(self, origin: OriginSection) -> float | None:
         """The ground's ENU height (m) under ``origin`` for the flat model, None for ``"none"``."""
@@ -426,8 +434,8 @@ class FusionSection:
     fusion: FusionConfig = field(default_factory=FusionConfig)
 
     def __post_init__(self) -> None:
-        _bool("fusion.enabled", self.enabled)
-        object.__setattr__(self, "delay_s", _number("fusion.delay_s", self.delay_s, 0.0, 60.0))
+        check_bool("fusion.enabled", self.enabled)
+        object.__setattr__(self, "delay_s", check_number("fusion.delay_s", self.delay_s, 0.0, 60.0))
 
 
 @dataclass(frozen=True)
@@ -444,10 +452,10 @@ class ProcessSection:
         object.__setattr__(
             self,
             "status_interval_s",
-            _number("process.status_interval_s", self.status_interval_s, 0.0, 86400.0, lo_open=True),
+            check_number("process.status_interval_s", self.status_interval_s, 0.0, 86400.0, lo_open=True),
         )
-        _choice("process.log_level", self.log_level, LOG_LEVELS)
-        _str("process.state_directory", self.state_directory)
+        check_choice("process.log_level", self.log_level, LOG_LEVELS)
+        check_str("process.state_directory", self.state_directory)
 
 
 @dataclass(frozen=True)
@@ -485,7 +493,7 @@ _SECTIONS: dict[str, type] = {
 _REQUIRED = (("uav", "id"), ("mavlink", "url"))
 
 
-def _reason(exc: Exception) -> str:
+def error_reason(exc: Exception) -> str:
     """The reason part of a ValueError of another module (``"X.f=v: reason"`` -> ``"reason"``)."""
     text = str(exc)
     head, sep, tail = text.partition(": ")
@@ -551,7 +559,7 @@ def _build_foreign(section: str, cls: type, table: dict[str, Any]) -> Any:
         text = str(exc)
         head = text.split(":", 1)[0]
         key = head.split("=", 1)[0].rsplit(".", 1)[-1]
-        return _raise(f"{section}.{key}", table.get(key), _reason(exc))
+        return _raise(f"{section}.{key}", table.get(key), error_reason(exc))
 
 
 def _raise(field_name: str, value: object, reason: str):
