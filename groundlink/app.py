@@ -68,6 +68,7 @@ from groundlink.config import Config, ConfigError, load_config
 from groundlink.record import Record
 from payload import keys, wire
 from payload.adapters.sd_notify import Notifier
+from payload.adapters.service_pace import ServicePace
 from payload.adapters.zenoh_bus import PLAIN_WARNING, Bus
 from payload.config import set_flag_overrides
 from payload.security_events import process_reporter
@@ -160,7 +161,8 @@ class GroundLinkApp:
         self.alerter: Alerter | None = None
         self._stop = threading.Event()
         self._logged: dict[str, float] = {}
-        self._loop_max_s = 0.0
+        self._pace = ServicePace(self.notifier, self.wall, self.config.process.status_interval_s,
+                                 self.log)
         self._behind: list[float] = []
         self._modes_every = max(1, self.live_config.history // 2)
         self._roi_rank = LEVEL_RANK[config.mavlink.roi_level]
@@ -236,29 +238,14 @@ class GroundLinkApp:
     # ------------------------------------------------------------------------------- the loop
 
     def _loop(self) -> None:
-        cfg = self.config
-        next_status = self.wall() + cfg.process.status_interval_s
-        wd = self.notifier.watchdog_interval_s
-        next_watchdog = self.wall()
-        last = self.wall()
         assert self.bus is not None
+        self._pace.start()
         while not self._stop.is_set():
             self.bus.wait(LOOP_WAIT_S)
             self.step()
             if self.record is not None:
                 self.record.sync_security()  # security reports into the record (payload.security_events)
-            now = self.wall()
-            self._loop_max_s = max(self._loop_max_s, now - last)
-            last = now
-            if wd is not None and now >= next_watchdog:
-                self.notifier.watchdog()
-                next_watchdog = now + wd
-            if now >= next_status:
-                line = self.status_line()
-                self.log.info("status: %s", line)
-                self.notifier.status(line[:200])
-                next_status = now + cfg.process.status_interval_s
-                self._loop_max_s = 0.0
+            self._pace.tick(self.status_line)
 
     def step(self) -> int:
         """One pass over the queued fused batches, for at most STEP_BUDGET_S of wall time (so that the
@@ -497,7 +484,7 @@ class GroundLinkApp:
             f"send_failures={al.send_failures if al else 0} resent={c.resent} roi={c.roi_sent} "
             f"links_up={sum(links.values())}/{len(links)} zenoh_queued={bus.get('queued', 0)} "
             f"zenoh_dropped={bus['dropped']} errors={_summary(c.errors)} "
-            f"loop_max_ms={1e3 * self._loop_max_s:.0f} security={process_reporter().totals()}"
+            f"loop_max_ms={1e3 * self._pace.loop_max_s:.0f} security={process_reporter().totals()}"
         )
 
 

@@ -52,6 +52,7 @@ from payload.adapters import heap
 from payload.adapters.boot_counter import next_boot
 from payload.adapters.mavlink_link import MavlinkLink, MavlinkLinkConfig
 from payload.adapters.sd_notify import Notifier
+from payload.adapters.service_pace import ServicePace
 from payload.adapters.timesync import ClockMapper
 from payload.adapters.zenoh_bus import PLAIN_WARNING, AliveEvent, Bus, Received
 from payload.config import Config
@@ -208,7 +209,8 @@ class PayloadApp:
         self._link_up: bool | None = None
         self._local_seq = 0
         self._fused_seq = 0
-        self._loop_max_s = 0.0
+        self._pace = ServicePace(self.notifier, self.wall, self.config.process.status_interval_s,
+                                 self.log)
         self.bus: Bus | None = None
         self.link: AutopilotLink | None = None
         self.last_fused: FusedTracks | None = None
@@ -280,27 +282,12 @@ class PayloadApp:
     # ------------------------------------------------------------------------------- the loop
 
     def _loop(self) -> None:
-        cfg = self.config
-        next_status = self.wall() + cfg.process.status_interval_s
-        wd = self.notifier.watchdog_interval_s
-        next_watchdog = self.wall()
         assert self.bus is not None and self.link is not None
-        last = self.wall()
+        self._pace.start()
         while not self._stop.is_set():
             self.bus.wait(LOOP_WAIT_S)
             self.step()
-            now = self.wall()
-            self._loop_max_s = max(self._loop_max_s, now - last)  # a stall shows on the status line
-            last = now
-            if wd is not None and now >= next_watchdog:
-                self.notifier.watchdog()
-                next_watchdog = now + wd
-            if now >= next_status:
-                line = self.status_line()
-                self.log.info("status: %s", line)
-                self.notifier.status(line[:200])
-                next_status = now + cfg.process.status_interval_s
-                self._loop_max_s = 0.0
+            if self._pace.tick(self.status_line):
                 heap.trim()  # freed buffers back to the system: a flat RSS (payload.adapters.heap)
 
     def step(self) -> None:
@@ -663,7 +650,7 @@ class PayloadApp:
             f"peer_refused={_summary(c.refused_tracks)} "
             f"published_local={c.local_published} published_fused={c.fused_published} "
             f"zenoh_dropped={bus['dropped']} errors={_summary(c.errors)} "
-            f"loop_max_ms={1e3 * self._loop_max_s:.0f} security={process_reporter().totals()}"
+            f"loop_max_ms={1e3 * self._pace.loop_max_s:.0f} security={process_reporter().totals()}"
         )
 
 
