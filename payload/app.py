@@ -209,6 +209,7 @@ class PayloadApp:
         self._link_up: bool | None = None
         self._local_seq = 0
         self._fused_seq = 0
+        self._ground_z_enu = config.sensor.ground_z_enu(config.origin)  # None: eq. 5, no ground model
         self._pace = ServicePace(self.notifier, self.wall, self.config.process.status_interval_s,
                                  self.log)
         self.bus: Bus | None = None
@@ -506,7 +507,7 @@ class PayloadApp:
         self._stale_since_ok = 0
         try:
             z, R = detections_to_ground(batch, sensor_pos, rotation, cfg.sensor.conversion,
-                                        cfg.sensor.ground_z_enu(cfg.origin), cfg.sensor.sigma_height_m)
+                                        self._ground_z_enu, cfg.sensor.sigma_height_m)
         except ValueError as exc:
             self._refuse_detections("bad_pose", str(exc))
             return
