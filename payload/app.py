@@ -141,7 +141,6 @@ class Counters:
 @dataclass
 class _Pending:
     batch: wire.DetectionBatch
-    arrived_s: float
     waiting_since_s: float | None = None  # wall time the loop first found its pose not yet there
 
 
@@ -255,7 +254,8 @@ class PayloadApp:
         if self.bus.settings.is_plain:
             self.log.warning(PLAIN_WARNING)
         self.rx_detections = self.bus.subscribe(self.key_detections, capacity=256)
-        self.rx_tracks = self.bus.subscribe(keys.all_tracks_expr(self.swarm), capacity=1024)
+        # peers' batches only: our own come back through the same expression, and would be decoded for nothing
+        self.rx_tracks = self.bus.subscribe(keys.all_tracks_expr(self.swarm), capacity=1024, remote_only=True)
         self.rx_alive = self.bus.watch_alive(keys.alive_expr(self.swarm, ROLE))
         for key in (self.key_local, self.key_fused):
             self.bus.declare_publisher(key)
@@ -386,9 +386,7 @@ class PayloadApp:
             return
         # our time: the newest scan taken in, whether or not its pose let it be used (scans dropped for
         # want of a pose must not make every peer batch look ahead of us, and refused)
-        ref = max((t for t in (self._last_fusion_s, self._last_scan_s, self._newest_detection_s,
-                               self._pending[-1].batch.t_s if self._pending else None) if t is not None),
-                  default=None)
+        ref = self._newest_detection_s  # every scan, pending, fused or dropped, came through it first
         if ref is not None and msg.t_s > ref + PEER_AHEAD_S + self.config.fusion.fusion.peer_timeout_s:
             self._refuse_tracks("time_ahead", f"uav {msg.uav_id} batch at t_s={msg.t_s}, ours at {ref}")
             return
@@ -443,7 +441,7 @@ class PayloadApp:
         self.counters.detections += len(msg)
         if self._newest_detection_s is None or msg.t_s > self._newest_detection_s:
             self._newest_detection_s = msg.t_s
-        self._pending.insert(i, _Pending(msg, self.wall()))  # in time order (late arrivals slot in)
+        self._pending.insert(i, _Pending(msg))  # in time order (late arrivals slot in)
 
     # ------------------------------------------------------------------------------- scans
 
