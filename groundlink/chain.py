@@ -55,7 +55,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from groundlink.behaviours import LEVELS, Kinematics, Library, Raised, load_library
-from groundlink.behaviours.evaluate import window_condition
+from groundlink.behaviours.evaluate import evidence_value, window_condition
 from groundlink.behaviours.features import window_values
 from groundlink.maths.matching import collapse_runs, is_subsequence, mode_string
 from groundlink.maths.modes import classify_many, decision_lag_samples
@@ -849,14 +849,6 @@ def _smooth_final(trs: list[LiveTrack], config: LiveConfig, final: bool) -> list
     return out
 
 
-def _evidence(v) -> float | int | None:
-    """An evidence value as groundlink.behaviours.evaluate writes it (None, int, or 3 decimals)."""
-    f = float(v)
-    if not np.isfinite(f):
-        return None
-    return int(f) if f.is_integer() else round(f, 3)
-
-
 def _may_hold(cond, union: str) -> bool:
     """False only when a mode-string condition cannot hold in any window within ``union`` (a string
     holding every window asked): a count or runs with ``min`` > 0 needs one of its patterns or symbols
@@ -980,7 +972,7 @@ def _rules_raised(jobs: list[_Job], config: LiveConfig, final: bool) -> list[lis
             labels.append(label)
         for q in np.flatnonzero(holds).tolist():
             j, k = int(qj[q]), int(qk[q])
-            ev = {lb: _evidence(values[c][q]) for c, lb in enumerate(labels)}
+            ev = {lb: evidence_value(values[c][q]) for c, lb in enumerate(labels)}
             out[j][k - jobs[j].d].append(Raised(rule.name, rule.level, ev))
     return out
 
@@ -1025,6 +1017,7 @@ def _live_runs(trs: list[LiveTrack], config: LiveConfig, final: bool) -> list[St
                          tr.first_index + tr.t_s.size + tr.raw_t_s.size))
         where.append(i)
     raised_all = _rules_raised(jobs, config, final)
+    keep = config.keep_samples  # walks every rule: once per run, not per track
     for i, jb, raised in zip(where, jobs, raised_all, strict=True):
         tr, d, last, m = jb.tr, jb.d, jb.last, jb.tr.t_s.size
         sl = slice(d, last + 1)
@@ -1035,7 +1028,7 @@ def _live_runs(trs: list[LiveTrack], config: LiveConfig, final: bool) -> list[St
         # classifier's span of covariances (at least one sample, for the stop duration)
         p0 = m - tr.P.shape[0]
         d_new = last + 1
-        cut = min(max(0, d_new - config.keep_samples), m - 1)
+        cut = min(max(0, d_new - keep), m - 1)
         p_cut = max(p0, min(max(0, d_new - span), m - 1))
         out[i] = (replace(tr, t_s=tr.t_s[cut:], x=tr.x[cut:], stop_s=tr.stop_s[cut:], modes=jb.modes[cut:],
                           P=tr.P[p_cut - p0 :], first_index=tr.first_index + cut,

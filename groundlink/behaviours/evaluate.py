@@ -51,7 +51,7 @@ def evaluate(library: Library, modes: np.ndarray, kinematics: Kinematics | None 
     for rule in library.rules:
         holds, values = rule_masks(library, rule, text, kinematics)
         for k in np.flatnonzero(holds):
-            ev = {label: _plain(v[k]) for label, v in values.items()}
+            ev = {label: evidence_value(v[k]) for label, v in values.items()}
             out[k].append(Raised(rule.name, rule.level, ev))
     return out
 
@@ -176,7 +176,8 @@ def window_condition(library: Library, rule: Rule, cond: Condition, window: str)
     return float(v[-1]), bool(ok[-1])
 
 
-def _plain(v):
+def evidence_value(v) -> float | int | None:
+    """An evidence value as the alerts carry it: None when not finite, an int when whole, else 3 decimals."""
     f = float(v)
     if not np.isfinite(f):
         return None

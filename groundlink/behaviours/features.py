@@ -42,7 +42,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from groundlink.maths.weave import WeaveFilter, step_filter, weave_evidence, weave_filter
+from groundlink.maths.weave import WeaveFilter, lateral_offsets, offsets_evidence, step_filter, weave_filter
 
 FEATURES = (
     "heading_change_deg",
@@ -224,8 +224,9 @@ def _weave_z(xy: np.ndarray, vel: np.ndarray, k: np.ndarray, start: np.ndarray, 
         return out  # the weave does not fit in this window
     idx = k[full][:, None] - window + 1 + np.arange(window)[None, :]  # (q', n)
     win, v = xy[idx], vel[idx]
-    z, _ = weave_evidence(win, filt)
-    z_step, _ = weave_evidence(win, rival)
+    y = lateral_offsets(win)  # once for the weave and its rival
+    z, _ = offsets_evidence(y, filt)
+    z_step, _ = offsets_evidence(y, rival)
     q = max(window // 4, 1)
     chord = win[:, -q:].mean(axis=1) - win[:, :q].mean(axis=1)
     ang = np.arctan2(v[..., 1], v[..., 0]) - np.arctan2(chord[:, 1], chord[:, 0])[:, None]

@@ -166,7 +166,12 @@ def lateral_offsets(windows: np.ndarray) -> np.ndarray:
 def weave_evidence(windows: np.ndarray, filt: WeaveFilter) -> tuple[np.ndarray, np.ndarray]:
     # (also the rival's: the best step's z and amplitude with a step_filter)
     """Best template's ``z`` and amplitude ``A`` (m) for each window of positions (q, n, 2): (q,), (q,)."""
-    y = lateral_offsets(windows)
+    return offsets_evidence(lateral_offsets(windows), filt)
+
+
+def offsets_evidence(y: np.ndarray, filt: WeaveFilter) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`weave_evidence` from the windows' lateral offsets ``y`` (q, n) (:func:`lateral_offsets`),
+    for a caller that tests one window against several filters."""
     A = y @ filt.weights.T  # (q, m)
     z = A / filt.std
     best = np.argmax(np.abs(z), axis=1)
