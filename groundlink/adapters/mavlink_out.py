@@ -264,14 +264,8 @@ class MavlinkOut:
         while self._security_out:  # service thread, lock held
             event = self._security_out.popleft()
             text = "".join(c if " " <= c <= "~" else "?" for c in event.text)[:MAX_TEXT_CHARS]
-            chunks = chunk_statustext(text, event.severity, self._ids.next() if len(text) > 50 else 1)
-            frames = [
-                self._pack(self._mav.statustext_encode(c.severity, c.text.encode("ascii"), c.id, c.chunk_seq))
-                for c in chunks
-            ]
-            self.stats["statustext_frames"] += len(frames)
+            self._statustext_locked(text, event.severity)
             self.stats["security_reports"] += 1
-            self._write_all(frames, self.endpoints())
 
     # --- sending ---------------------------------------------------------------------------------
     def _pack(self, msg) -> bytes:
@@ -296,13 +290,17 @@ class MavlinkOut:
     def send_statustext(self, text: str, severity: int) -> SendResult:
         """``text`` as STATUSTEXT (chunked beyond 50 characters) on every link."""
         with self._lock:
-            chunks = chunk_statustext(text, severity, self._ids.next() if len(text) > 50 else 1)
-            frames = [
-                self._pack(self._mav.statustext_encode(c.severity, c.text.encode("ascii"), c.id, c.chunk_seq))
-                for c in chunks
-            ]
-            self.stats["statustext_frames"] += len(frames)
-            return self._write_all(frames, self.endpoints())
+            return self._statustext_locked(text, severity)
+
+    def _statustext_locked(self, text: str, severity: int) -> SendResult:
+        """:meth:`send_statustext` with the lock already held."""
+        chunks = chunk_statustext(text, severity, self._ids.next() if len(text) > 50 else 1)
+        frames = [
+            self._pack(self._mav.statustext_encode(c.severity, c.text.encode("ascii"), c.id, c.chunk_seq))
+            for c in chunks
+        ]
+        self.stats["statustext_frames"] += len(frames)
+        return self._write_all(frames, self.endpoints())
 
     def send_alert(self, alert: Alert) -> SendResult:
         """The alert's text as STATUSTEXT, severity by level, to the GCS links and every UAV."""
