@@ -113,6 +113,15 @@ CREATE TABLE IF NOT EXISTS security_events (
 """
 
 
+_INSERT_SAMPLE = "INSERT OR IGNORE INTO track_samples VALUES (?,?,?,?,?,?,?)"
+_UPSERT_TRACK = (  # a track's span and count grow with its samples; a sample reopens a closed track
+    "INSERT INTO tracks (track_id, first_t_s, last_t_s, n_samples) VALUES (?,?,?,?) "
+    "ON CONFLICT (track_id) DO UPDATE SET first_t_s=MIN(first_t_s, excluded.first_t_s), "
+    "last_t_s=MAX(last_t_s, excluded.last_t_s), n_samples=n_samples + excluded.n_samples, "
+    "closed_t_s=NULL"
+)
+
+
 class RecordError(RuntimeError):
     """The file is not a record this code can carry on (newer schema, not a groundwatch record)."""
 
@@ -457,15 +466,9 @@ class Record:
             return 0
         with self._transaction(durable=False) as db:
             if rows:
-                db.executemany("INSERT OR IGNORE INTO track_samples VALUES (?,?,?,?,?,?,?)", rows)
+                db.executemany(_INSERT_SAMPLE, rows)
             if t.size:
-                db.execute(
-                    "INSERT INTO tracks (track_id, first_t_s, last_t_s, n_samples) VALUES (?,?,?,?) "
-                    "ON CONFLICT (track_id) DO UPDATE SET first_t_s=MIN(first_t_s, excluded.first_t_s), "
-                    "last_t_s=MAX(last_t_s, excluded.last_t_s), n_samples=n_samples + excluded.n_samples, "
-                    "closed_t_s=NULL",
-                    (sid, float(t[0]), float(t[-1]), len(rows)),
-                )
+                db.execute(_UPSERT_TRACK, (sid, float(t[0]), float(t[-1]), len(rows)))
         self._last_sample_t[sid] = last
         return len(rows)
 
@@ -513,14 +516,8 @@ class Record:
             upserts.append((sid, t, t, 1 if keep else 0))
         with self._transaction(durable=False) as db:
             if samples:
-                db.executemany("INSERT OR IGNORE INTO track_samples VALUES (?,?,?,?,?,?,?)", samples)
-            db.executemany(
-                "INSERT INTO tracks (track_id, first_t_s, last_t_s, n_samples) VALUES (?,?,?,?) "
-                "ON CONFLICT (track_id) DO UPDATE SET first_t_s=MIN(first_t_s, excluded.first_t_s), "
-                "last_t_s=MAX(last_t_s, excluded.last_t_s), n_samples=n_samples + excluded.n_samples, "
-                "closed_t_s=NULL",
-                upserts,
-            )
+                db.executemany(_INSERT_SAMPLE, samples)
+            db.executemany(_UPSERT_TRACK, upserts)
         last_t.update(kept_t)
         return len(samples)
 

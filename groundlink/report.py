@@ -70,7 +70,8 @@ def draw_map(rec: Record, path: Path) -> Path:
         ax.plot(h.x_m, h.y_m, color="#e0e0e0", lw=0.8, zorder=1)
         colours = [MODE_COLOURS[m] if 0 <= m <= 8 else UNKNOWN_COLOUR for m in h.mode]
         ax.scatter(h.x_m, h.y_m, c=colours, s=9, zorder=2, linewidths=0)
-    for row in rec.alerts():
+    alerts = rec.alerts()
+    for row in alerts:
         if row.x_m is None:
             continue
         a = row.alert
@@ -85,8 +86,7 @@ def draw_map(rec: Record, path: Path) -> Path:
         handles.append(Line2D([], [], marker="*", ls="", ms=12, color=c, markeredgecolor="k",
                               label=f"alert: {level}"))
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, title="mode")
-    n_alerts = len(rec.alerts())
-    ax.set_title(f"Tracks by mode: {len(tracks)} tracks, {n_alerts} alerts" if tracks
+    ax.set_title(f"Tracks by mode: {len(tracks)} tracks, {len(alerts)} alerts" if tracks
                  else "No tracks in this record")
     ax.set_xlabel("East (m)")
     ax.set_ylabel("North (m)")
