@@ -417,10 +417,7 @@ class TrackFusion:
         out: dict[int, float] = {}
         for u in active:
             tb, ids = batches[u][0], batches[u][1]
-            age = getattr(tracks_by_uav[u], "age_s", None)
-            age = None if age is None else np.asarray(age, dtype=float)
-            if age is None or age.shape != ids.shape or not (np.isfinite(age) & (age >= 0.0)).all():
-                age = np.zeros(ids.shape)
+            age = _ages(tracks_by_uav[u], ids)
             out.update(zip(ids.tolist(), (tb - age).tolist(), strict=True))
         return out
 
@@ -439,10 +436,7 @@ class TrackFusion:
             tb, ids, x, P = hinted[u]
             if not ids.size or t_s - tb > c.peer_timeout_s or tb > t_s + c.time_slack_s:
                 continue
-            age = getattr(hints[u], "age_s", None) if hints is not None else None
-            age = None if age is None else np.asarray(age, dtype=float)
-            if age is None or age.shape != ids.shape or not (np.isfinite(age) & (age >= 0.0)).all():
-                age = np.zeros(ids.shape)
+            age = _ages(hints[u] if hints is not None else None, ids)
             dt = t_s - tb
             if dt > 1e-9:
                 F, Q = self._fq(dt)
@@ -527,3 +521,12 @@ class TrackFusion:
         for lab in [lab for lab, (_, used) in since.items() if used < t_s - LABEL_GAP_S]:
             del since[lab]
         return np.array(label, dtype=np.uint64), held
+
+
+def _ages(batch: object, ids: np.ndarray) -> np.ndarray:
+    """A batch's ``age_s`` (n,) when it carries a usable one (finite, >= 0, one per id), else zeros."""
+    age = getattr(batch, "age_s", None)
+    age = None if age is None else np.asarray(age, dtype=float)
+    if age is None or age.shape != ids.shape or not (np.isfinite(age) & (age >= 0.0)).all():
+        return np.zeros(ids.shape)
+    return age
