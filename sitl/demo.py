@@ -122,7 +122,7 @@ class Listener:
 
     def __init__(self, swarm: str, connect: list[str]):
         self.bus = Bus(ZenohSettings(mode="peer", connect=tuple(connect), multicast_scouting=False)).open()
-        self.rx = self.bus.subscribe(f"{keys.swarm_prefix(swarm)}/uav/*/tracks/fused", capacity=200_000)
+        self.rx = self.bus.subscribe(keys.all_tracks_expr(swarm, "fused"), capacity=200_000)
         self.rx_alerts = self.bus.subscribe(keys.alerts_key(swarm))
         self.fused: dict[int, list] = {1: [], 2: []}
         self.alerts: list = []

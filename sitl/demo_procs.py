@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["Child", "ChildError", "Children", "free_tcp_base", "free_tcp_port", "free_udp_port", "script"]
+__all__ = ["Child", "ChildError", "Children", "free_tcp_base", "free_tcp_port", "free_udp_base", "script"]
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -37,12 +37,6 @@ def script(name: str) -> str:
 
 def free_tcp_port() -> int:
     with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
