@@ -16,7 +16,8 @@ mended themselves within 3 s ("Route data with unknown scope" in zenoh's log): a
 a transport still open on the other side (eclipse-zenoh/zenoh#2806, open). This test (3 cuts), 6 runs
 (3 default settings, gossip off, gossip auto-connecting to routers only, a 3 s lease): 2 split for
 good (one default; the 3 s lease, UAV 2 and 3 both ways). No Zenoh setting tried mended it (module report,
-issue 7): hence ``xfail`` (not strict) until one does; it runs, and an XPASS is the usual outcome.
+issue 7): hence ``xfail`` (not strict, and only for a split with every peer alive) until one does; it runs,
+and an XPASS is the usual outcome.
 
 ``GW_HEAL_ZENOH``: JSON of ``ZenohSettings.extra`` paths (plus ``"gossip": false``) for the peers, to try
 a setting against this reproduction, e.g. ``'{"transport/link/tx/lease": 3000}'``.
@@ -103,10 +104,15 @@ def _wait_counts(peers: dict[str, object], need: dict[tuple[str, str], int], tim
                 raise
 
 
+class ZenohSplitError(AssertionError):
+    """Every peer process alive, yet a direction stays silent after the heal: the upstream bug."""
+
+
 @pytest.mark.long
 @pytest.mark.timeout(400)
-@pytest.mark.xfail(strict=False, reason="eclipse-zenoh/zenoh#2806: a session split after a cut about as long "
-                   "as the lease (rare; module doc)")
+@pytest.mark.xfail(raises=ZenohSplitError, strict=False,
+                   reason="eclipse-zenoh/zenoh#2806: a session split after a cut about as long as the lease "
+                   "(rare; module doc); any other failure fails")
 def test_every_direction_carries_again_after_each_heal(rig, procs, relays):
     swarm = f"heal{free_tcp_port()}"
     uavs = ("uav1", "uav2", "uav3")
@@ -138,7 +144,11 @@ def test_every_direction_carries_again_after_each_heal(rig, procs, relays):
         lines.append(f"cycle {cycle} (cut {cut_s} s): recovered={recovered} after {t_rec:.1f} s, "
                      f"held={held}, samples in the hold: {got}")
         print(lines[-1])
-        assert recovered and held, "\n".join(lines) + "\n" + rig.ruleset()
+        if not (recovered and held):
+            report = "\n".join(lines) + "\n" + rig.ruleset()
+            if all(p.popen.poll() is None for p in peers.values()):
+                raise ZenohSplitError(report)
+            raise AssertionError("a peer process died\n" + report)
 
 
 def _peer_main(name: str, listen: str, connect: list[str], swarm: str) -> None:
