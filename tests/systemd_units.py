@@ -7,6 +7,7 @@ the unit unchanged).
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -51,6 +52,16 @@ def verify(path: Path) -> subprocess.CompletedProcess:
     return subprocess.run(
         [ANALYZE, "verify", "--man=no", str(path)], capture_output=True, text=True, timeout=60
     )
+
+
+def security_exposure(path: Path) -> float:
+    """systemd's own score of a unit's sandbox (``systemd-analyze security``: 0 fully locked, 10 open)."""
+    assert ANALYZE is not None, "systemd-analyze not found: install Debian's 'systemd' package"
+    result = subprocess.run([ANALYZE, "security", "--offline=yes", "--no-pager", str(path)],
+                            capture_output=True, text=True, timeout=60)
+    m = re.search(r"Overall exposure level for \S+: ([0-9.]+)", result.stdout + result.stderr)
+    assert m is not None, result.stdout + result.stderr
+    return float(m.group(1))
 
 
 def complaints(result: subprocess.CompletedProcess, path: Path) -> list[str]:

@@ -9,13 +9,19 @@ the unit unchanged).
 
 from __future__ import annotations
 
-import re
-import subprocess
 from pathlib import Path
 
 import pytest
 
-from tests.systemd_units import ANALYZE, SYSTEMD_DIR, complaints, directives, one, verifiable_copy, verify
+from tests.systemd_units import (
+    SYSTEMD_DIR,
+    complaints,
+    directives,
+    one,
+    security_exposure,
+    verifiable_copy,
+    verify,
+)
 
 UNIT = SYSTEMD_DIR / "groundwatch-groundlink.service"
 EXEC_START = ("/opt/groundwatch/.venv/bin/groundwatch-groundlink run "
@@ -88,13 +94,4 @@ def test_service_runs_unprivileged_and_hardened(unit):
 
 def test_security_exposure_is_low(tmp_path):
     """systemd's own scoring of the sandbox (0 = fully locked, 10 = unprotected)."""
-    copy = _verifiable_copy(tmp_path)
-    result = subprocess.run(
-        [ANALYZE, "security", "--offline=yes", "--no-pager", str(copy)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    m = re.search(r"Overall exposure level for \S+: ([0-9.]+)", result.stdout + result.stderr)
-    assert m is not None, result.stdout + result.stderr
-    assert float(m.group(1)) <= 2.5
+    assert security_exposure(_verifiable_copy(tmp_path)) <= 2.5
