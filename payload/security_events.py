@@ -29,6 +29,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from payload import keys
+from payload.wire.header import HEADER_DTYPE, MAGIC, MSG_DETECTIONS, MSG_TRACKS
+
 __all__ = [
     "KINDS",
     "SEVERITY_ALERT",
@@ -217,7 +220,8 @@ def process_reporter() -> SecurityReporter:
         return _PROCESS
 
 
-_UAV_ID_OFFSET = 12  # payload.wire.header: u16 uav_id at byte 12 of the 28-byte header
+_UAV_ID_OFFSET = HEADER_DTYPE.fields["uav_id"][1]  # where the header names its UAV (u16)
+_MSG_TYPE_OFFSET = HEADER_DTYPE.fields["msg_type"][1]
 
 
 def identity_mismatch(key: str, payload: bytes) -> tuple[str, str, str] | None:
@@ -226,9 +230,6 @@ def identity_mismatch(key: str, payload: bytes) -> tuple[str, str, str] | None:
     None for anything else (other keys, bodies too short or not groundwatch messages: the decoder
     refuses those with their own reason). ``source`` is the key's UAV (``uav2``): under access control
     (payload.adapters.zenoh_acl) the only process that may publish there."""
-    from payload import keys
-    from payload.wire.header import MAGIC, MSG_DETECTIONS, MSG_TRACKS
-
     parts = key.split("/") if isinstance(key, str) else ()
     if len(parts) < 5 or parts[2] != "uav" or parts[4] not in ("tracks", "detections"):
         return None
@@ -238,7 +239,7 @@ def identity_mismatch(key: str, payload: bytes) -> tuple[str, str, str] | None:
         parsed = keys.parse_key(key)
     except keys.KeySpaceError:
         return None
-    msg_type = payload[6]
+    msg_type = payload[_MSG_TYPE_OFFSET]
     named = int.from_bytes(payload[_UAV_ID_OFFSET:_UAV_ID_OFFSET + 2], "little")
     expect = MSG_TRACKS if parsed.kind == "tracks" else MSG_DETECTIONS
     if msg_type != expect or named == parsed.uav_id:
