@@ -71,7 +71,7 @@ import numpy as np
 from payload import keys, wire
 from payload.adapters.zenoh_bus import Bus, ZenohSettings
 from payload.wire.header import HEADER_DTYPE, HEADER_SIZE
-from sitl.demo import payload_toml
+from sitl.demo import groundlink_toml, payload_toml
 from sitl.demo_procs import ChildError, Children, free_tcp_base, free_tcp_port, free_udp_base, script
 
 __all__ = ["Counters", "Listener", "build_parser", "cpu_s", "main", "parse_status", "rss_mb"]
@@ -271,30 +271,6 @@ class Listener:
 # ----------------------------------------------------------------------------------- configs
 
 
-def groundlink_toml(swarm: str, listen: str, connect: list[str], console_port: int, tcp_base: int,
-                    n_uavs: int, db: Path) -> str:
-    uavs = ",\n".join(f'  {{ sysid = {i + 1}, url = "tcp:127.0.0.1:{tcp_base + 10 * i}" }}'
-                      for i in range(n_uavs))
-    return f"""
-[swarm]
-name = "{swarm}"
-[zenoh]
-mode = "peer"
-listen = ["{listen}"]
-connect = {json.dumps(connect)}
-multicast_scouting = false
-[mavlink]
-gcs_urls = ["udpout:127.0.0.1:{console_port}"]
-uavs = [
-{uavs},
-]
-[record]
-path = "{db}"
-[process]
-status_interval_s = {STATUS_S}
-"""
-
-
 # ----------------------------------------------------------------------------------- the run
 
 
@@ -345,8 +321,8 @@ def run(args: argparse.Namespace, work: Path) -> dict:
             cfg.write_text(text.replace("status_interval_s = 5.0", f"status_interval_s = {STATUS_S}"))
             start(payloads[i], [script("groundwatch-payload"), "--config", str(cfg)], r"READY uav=\d+")
         gl = work / "groundlink.toml"
-        gl.write_text(groundlink_toml(swarm, eps[n + 1], eps[:n], console_port, tcp_base, n,
-                                      work / "record.db"))
+        gl.write_text(groundlink_toml(swarm, eps[n + 1], eps[:n], console_port, tcp_base, work / "record.db",
+                                      n_uavs=n, status_interval_s=STATUS_S))
         start("groundlink", [script("groundwatch-groundlink"), "run", "--config", str(gl)], r"READY swarm=")
         listener = Listener(swarm, [*eps[:n], eps[n + 1]])
         _say(f"emulator: town of {args.vehicles} vehicles + the weaver, {n} UAVs, {duration:g} sim s "

@@ -95,7 +95,11 @@ state_directory = "{state}"
 
 
 def groundlink_toml(swarm: str, listen: str, connect: list[str], console_port: int, tcp_base: int,
-                     db: Path) -> str:
+                     db: Path, n_uavs: int = 2, status_interval_s: float = 5.0) -> str:
+    """The ground link's configuration for ``n_uavs`` emulated UAVs (TCP ``tcp_base + 10 i``), the
+    console on UDP ``console_port``, Zenoh on loopback with multicast scouting off."""
+    uavs = "".join(f'  {{ sysid = {i + 1}, url = "tcp:127.0.0.1:{tcp_base + 10 * i}" }},\n'
+                   for i in range(n_uavs))
     return f"""
 [swarm]
 name = "{swarm}"
@@ -107,13 +111,11 @@ multicast_scouting = false
 [mavlink]
 gcs_urls = ["udpout:127.0.0.1:{console_port}"]
 uavs = [
-  {{ sysid = 1, url = "tcp:127.0.0.1:{tcp_base}" }},
-  {{ sysid = 2, url = "tcp:127.0.0.1:{tcp_base + 10}" }},
-]
+{uavs}]
 [record]
 path = "{db}"
 [process]
-status_interval_s = 5.0
+status_interval_s = {status_interval_s}
 """
 
 
