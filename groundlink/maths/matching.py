@@ -22,6 +22,7 @@ strings (:func:`collapse_runs`), optionally requiring the reference's lateral sy
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,7 +49,7 @@ def mode_string(modes: np.ndarray) -> str:
 
 def collapse_runs(text: str) -> str:
     """Each run of one symbol becomes one symbol: '44477744422' -> '4742'."""
-    return "".join(c for i, c in enumerate(text) if i == 0 or c != text[i - 1])
+    return "".join(symbol for symbol, _ in itertools.groupby(text))
 
 
 def find_all(text: str, pattern: str) -> np.ndarray:
