@@ -56,7 +56,7 @@ import numpy as np
 
 from groundlink.behaviours import LEVELS, Kinematics, Library, Raised, load_library
 from groundlink.behaviours.evaluate import evidence_value, window_condition
-from groundlink.behaviours.features import window_values
+from groundlink.behaviours.features import sample_interval_s, window_values
 from groundlink.maths.matching import collapse_runs, is_subsequence, mode_string
 from groundlink.maths.modes import classify_many, decision_lag_samples
 from groundlink.maths.smoothing import fixed_lag_smooth, rts_smooth
@@ -889,10 +889,17 @@ def _feature_at(name: str, jobs: list[_Job], qj: np.ndarray, qk: np.ndarray, win
                 params, one: bool = False) -> np.ndarray:
     """A feature at the queried samples (kept index qk of job qj, each over the rule's window ending
     there): groundlink.behaviours.features over the jobs' windows laid end to end (``_WINDOW_LOCAL``;
-    else, or ``one``, over one job's); stop_duration_s (not bounded by a window) is the duration the
-    live track carries."""
+    ``weave_z`` too, the jobs of one sample interval together; else, or ``one``, over one job's);
+    stop_duration_s (not bounded by a window) is the duration the live track carries."""
     if name == "stop_duration_s":
         return np.array([jobs[j].tr.stop_s[k] for j, k in zip(qj.tolist(), qk.tolist(), strict=True)])
+    if name == "weave_z" and not one:  # window-local once its interval is given: each job's own, as alone
+        dt = _sample_intervals(jobs, np.unique(qj).tolist(), window)
+        v = np.empty(qj.size)
+        for d in set(dt.values()):
+            sel = np.flatnonzero(np.isin(qj, [j for j, dj in dt.items() if dj == d]))
+            v[sel] = _laid_end_to_end(name, jobs, qj[sel], qk[sel], window, params, d)
+        return v
     if name not in _WINDOW_LOCAL and not one:  # it may read more than its windows: each track alone
         v = np.empty(qj.size)
         for j in np.unique(qj).tolist():
@@ -900,12 +907,40 @@ def _feature_at(name: str, jobs: list[_Job], qj: np.ndarray, qk: np.ndarray, win
             v[sel] = _feature_at(name, [jobs[j]], np.zeros(sel.size, dtype=np.int64), qk[sel], window, params,
                                  one=True)
         return v
+    return _laid_end_to_end(name, jobs, qj, qk, window, params)
+
+
+def _sample_intervals(jobs: list[_Job], used: list[int], window: int) -> dict[int, float]:
+    """groundlink.behaviours.features.sample_interval_s of each used job's windows (the samples
+    :func:`_laid_end_to_end` lays down for it), jobs of one length at once."""
+    by_len: dict[int, list[int]] = {}
+    for j in used:
+        by_len.setdefault(jobs[j].last + 1 - _first_read(jobs[j], window), []).append(j)
+    out: dict[int, float] = {}
+    for n, js in by_len.items():
+        if n < 2:
+            out.update((j, sample_interval_s(np.zeros(n))) for j in js)
+            continue
+        t = np.stack([jobs[j].tr.t_s[_first_read(jobs[j], window) : jobs[j].last + 1] for j in js])
+        med = np.median(np.diff(t, axis=1), axis=1)
+        out.update((j, round(float(m), 6)) for j, m in zip(js, med.tolist(), strict=True))
+    return out
+
+
+def _first_read(job: _Job, window: int) -> int:
+    """The first kept sample the windows of a job's decided samples read."""
+    return max(0, job.d - window + 1)
+
+
+def _laid_end_to_end(name: str, jobs: list[_Job], qj: np.ndarray, qk: np.ndarray, window: int, params,
+                     dt_s: float | None = None) -> np.ndarray:
+    """window_values over the windows of the queried jobs laid end to end (:func:`_feature_at`)."""
     used = np.unique(qj)
     offset = np.zeros(len(jobs), dtype=np.int64)
     xs, ts, o = [], [], 0
     for j in used.tolist():
         jb = jobs[j]
-        s0 = max(0, jb.d - window + 1)
+        s0 = _first_read(jb, window)
         xs.append(jb.tr.x[s0 : jb.last + 1])
         ts.append(jb.tr.t_s[s0 : jb.last + 1])
         offset[j] = o - s0
@@ -913,7 +948,7 @@ def _feature_at(name: str, jobs: list[_Job], qj: np.ndarray, qk: np.ndarray, win
     x, t = np.concatenate(xs), np.concatenate(ts)
     hi = offset[qj] + qk
     lo = offset[qj] + np.maximum(qk - window + 1, 0)
-    return window_values(name, Kinematics(t, x[:, [0, 3]], x[:, [1, 4]]), lo, hi, window, params)
+    return window_values(name, Kinematics(t, x[:, [0, 3]], x[:, [1, 4]]), lo, hi, window, params, dt_s)
 
 
 def _rules_raised(jobs: list[_Job], config: LiveConfig, final: bool) -> list[list[list[Raised]]]:

@@ -128,12 +128,14 @@ def window_values(
     hi: np.ndarray,
     window: int,
     params: FeatureParams = FeatureParams(),
+    dt_s: float | None = None,
 ) -> np.ndarray:
     """Feature ``name`` over the samples ``lo[i] .. hi[i]`` of ``kin`` (q,): the trailing window of
     ``window`` samples ending at ``hi[i]``, cut at ``lo[i]`` (:func:`compute` asks every sample,
     ``lo = max(k - window + 1, 0)``, ``hi = k``). ``kin`` may hold several tracks end to end (the live
     ground link's batched tick): each window must lie within one of them. Not ``stop_duration_s`` (not
-    bounded by a window)."""
+    bounded by a window). ``dt_s``: the sample interval ``weave_z``'s templates are laid on (default the
+    median interval of ``kin``, rounded to the microsecond: :func:`sample_interval_s`)."""
     if name not in FEATURES or name == "stop_duration_s":
         raise ValueError(f"feature={name!r}: not one of the windowed features")
     t, xy, vel = (np.asarray(a, float) for a in (kin.t_s, kin.xy, kin.vel))
@@ -151,8 +153,7 @@ def window_values(
     if name == "net_displacement_m":
         return np.hypot(*(xy[k] - xy[start]).T)
     if name == "weave_z":
-        dt = float(np.median(np.diff(t))) if t.shape[0] > 1 else 0.5
-        return _weave_z(xy, vel, k, start, window, params, round(dt, 6))
+        return _weave_z(xy, vel, k, start, window, params, sample_interval_s(t) if dt_s is None else dt_s)
     speed = np.hypot(vel[:, 0], vel[:, 1])
     if name == "heading_change_deg":
         psi = np.arctan2(vel[:, 1], vel[:, 0])
@@ -196,6 +197,13 @@ def window_values(
         return mean
     var = np.maximum((c2[k + 1] - c2[start]) / n - mean**2, 0.0)
     return np.sqrt(var)
+
+
+def sample_interval_s(t_s: np.ndarray) -> float:
+    """The median interval of the times ``t_s`` (K,), rounded to the microsecond (0.5 s, the paper's
+    T_s, for fewer than two samples): the interval ``weave_z``'s templates are laid on."""
+    t = np.asarray(t_s, float)
+    return round(float(np.median(np.diff(t))), 6) if t.shape[0] > 1 else 0.5
 
 
 RIVAL_CHANGES_S = (2.0, 4.0)
