@@ -5,14 +5,14 @@ number as a decimal. Each start takes
 
     boot = later_of(previous + 1, clock)      clock = floor(wall time / 0.1 s) mod 2**24
 
-(serial-number order modulo 2**24, RFC 1982) and writes it back atomically (temporary file, fsync,
-rename) before any id is handed out: a hybrid of a counter and the wall clock (S. Kulkarni et al.,
-"Logical physical clocks", OPODIS 2014). The counter keeps the numbers increasing when the clock steps
-back; the clock keeps them increasing when the file is lost or torn: a start whose number is the clock's
-tick or just ahead of it waits (at most 0.3 s) until the clock has passed it, and one UAV's starts are
-sequential, so every earlier start's number is below the clock now. Numbers repeat only after 2**24
-tenths of a second (19.4 days) of a clock that is never set, or when the file is lost while the wall
-clock is set back.
+(serial-number order modulo 2**24, RFC 1982) and writes it back atomically and durably (temporary file,
+fsync, rename, fsync of the directory) before any id is handed out: a hybrid of a counter and the wall
+clock (S. Kulkarni et al., "Logical physical clocks", OPODIS 2014). The counter keeps the numbers
+increasing when the clock steps back; the clock keeps them increasing when the file is lost or torn: a
+start whose number is the clock's tick or just ahead of it waits (at most 0.3 s) until the clock has
+passed it, and one UAV's starts are sequential, so every earlier start's number is below the clock now.
+Numbers repeat only after 2**24 tenths of a second (19.4 days) of a clock that is never set, or when the
+file is lost while the wall clock is set back.
 
 A state directory that cannot be written refuses the start (:class:`BootCounterError`): with no
 memory of the last number, two starts in one tenth of a second or a clock set back would give two runs
@@ -83,6 +83,11 @@ def next_boot(state_directory: Path | None) -> tuple[int, str]:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+        dir_fd = os.open(state_directory, os.O_RDONLY | os.O_DIRECTORY)
+        try:
+            os.fsync(dir_fd)  # the rename itself durable: a power cut now keeps the new number
+        finally:
+            os.close(dir_fd)
     except OSError as exc:
         raise BootCounterError(f"state directory {state_directory}: cannot write {path} ({exc}); "
                                "refusing to start: track ids could repeat an earlier run's") from exc

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import stat
+
 import pytest
 
 from payload.adapters import boot_counter
@@ -70,3 +73,18 @@ def test_serial_order_wraps() -> None:
     assert later_boot(MAX_BOOT, 0) == 0 and later_boot(0, MAX_BOOT) == 0
     assert later_boot(5, 7) == 7 and later_boot(7, 5) == 7
     assert later_boot((MAX_BOOT + 1) & MAX_BOOT, 3) == 3
+
+
+def test_the_number_is_synced_to_disk_file_and_rename_both(tmp_path, clock, monkeypatch) -> None:
+    """The file's contents and the directory entry of its rename are fsynced before the number is used
+    (a power cut right after a start must not bring back the previous number)."""
+    synced: list[str] = []
+    real_fsync = os.fsync
+
+    def fsync(fd: int) -> None:
+        synced.append("dir" if stat.S_ISDIR(os.fstat(fd).st_mode) else "file")
+        real_fsync(fd)
+
+    monkeypatch.setattr(boot_counter.os, "fsync", fsync)
+    next_boot(tmp_path / "state")
+    assert synced == ["file", "dir"]
