@@ -46,14 +46,18 @@ def singer_transition_axis(T: float, alpha: float) -> np.ndarray:
     """The 3x3 Singer transition of one axis (ERRATA point 4, the paper's eq. 2 mended).
 
     ``[[1, T, (alpha T - 1 + e^-alphaT) / alpha^2], [0, 1, (1 - e^-alphaT) / alpha], [0, 0, e^-alphaT]]``
+
+    With ``e^-alphaT - 1`` from ``expm1``: at the usual alpha T ~ 0.01 the direct ``alpha T - 1 + e^-alphaT``
+    loses 12 digits to cancellation (1e-12 relative error in the position-acceleration term), this ~1e-14.
     """
     _check_model(T, alpha)
-    e = np.exp(-alpha * T)
+    x = alpha * T
+    em1 = np.expm1(-x)  # e^-x - 1
     return np.array(
         [
-            [1.0, T, (alpha * T - 1.0 + e) / alpha**2],
-            [0.0, 1.0, (1.0 - e) / alpha],
-            [0.0, 0.0, e],
+            [1.0, T, (x + em1) / alpha**2],
+            [0.0, 1.0, -em1 / alpha],
+            [0.0, 0.0, 1.0 + em1],
         ]
     )
 

@@ -81,10 +81,14 @@ def test_process_noise_scales_with_sigma_squared() -> None:
 
 @pytest.mark.parametrize(("T", "alpha"), MODELS)
 def test_transition_blocks_match_errata_point_4(T: float, alpha: float) -> None:
-    e = np.exp(-alpha * T)
+    # ERRATA point 4's closed form in extended precision: in doubles alpha T - 1 + e^-alphaT loses 12
+    # digits at alpha T = 0.01, more than the tolerance
+    Tl, al = np.longdouble(T), np.longdouble(alpha)
+    e = np.exp(-al * Tl)
     block = np.array(
-        [[1.0, T, (alpha * T - 1.0 + e) / alpha**2], [0.0, 1.0, (1.0 - e) / alpha], [0.0, 0.0, e]]
-    )
+        [[1.0, Tl, (al * Tl - 1.0 + e) / al**2], [0.0, 1.0, (1.0 - e) / al], [0.0, 0.0, e]],
+        dtype=np.longdouble,
+    ).astype(float)
     F = singer_transition(T, alpha)
     assert F.shape == (6, 6)
     np.testing.assert_allclose(F[:3, :3], block, rtol=1e-12, atol=1e-15)
