@@ -371,6 +371,10 @@ class AliveToken:
             token.undeclare()
             self._forget(self)
 
+    def _redeclare(self, session: zenoh.Session) -> None:
+        """The same token on a new session (Bus.reopen; the old session's is gone with it)."""
+        self._token = session.liveliness().declare_token(self.key)
+
 
 class Bus:
     """One Zenoh session: publishers by key, counting receivers, liveliness tokens and watchers.
@@ -392,9 +396,12 @@ class Bus:
         self.max_payload_bytes = max_payload_bytes
         self._session: zenoh.Session | None = None
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self._publisher_options: dict[str, dict[str, object]] = {}
         self._receivers: list[Receiver] = []
         self._subscribers: list[zenoh.Subscriber] = []
+        self._declarers: list[Callable[[zenoh.Session], zenoh.Subscriber]] = []  # per receiver, in order
         self._tokens: list[AliveToken] = []
+        self.reopened = 0
         self.wakeup = threading.Event()
 
     # -- lifecycle
@@ -423,6 +430,33 @@ class Bus:
             pub.undeclare()
         self._publishers.clear()
         session.close()
+
+    def reopen(self) -> None:
+        """Close the Zenoh session and open a new one with every publisher, subscription and token
+        declared again on it; the receivers keep their queues and counters, and the callers' handles
+        stay valid. The way out of a session that a partition left split for good (a peer's token
+        present, its data gone: eclipse-zenoh/zenoh#2806). Raises BusError as :meth:`open`."""
+        old, self._session = self._session, None
+        if old is not None:
+            for token in self._tokens:
+                token._token = None
+            old.close()  # undeclares the old session's publishers, subscribers and tokens
+        self._publishers.clear()
+        self.open()
+        session = self.session
+        try:
+            for key, options in self._publisher_options.items():
+                self._publishers[key] = session.declare_publisher(key, **options)
+            for i, (rx, declare) in enumerate(zip(self._receivers, self._declarers, strict=True)):
+                if rx._undeclare is None:  # closed by its owner: stays closed
+                    continue
+                self._subscribers[i] = sub = declare(session)
+                rx._undeclare = sub.undeclare
+            for token in self._tokens:
+                token._redeclare(session)
+        except zenoh.ZError as exc:
+            raise BusError(f"re-declaring on the reopened session: {exc}") from None
+        self.reopened += 1
 
     def __enter__(self) -> Bus:
         return self.open()
@@ -457,16 +491,17 @@ class Bus:
         prio = getattr(zenoh.Priority, priority.upper(), None) if isinstance(priority, str) else None
         if prio is None:
             raise ValueError(f"priority={priority!r}: not a zenoh priority name")
+        options: dict[str, object] = {
+            "congestion_control": zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
+            "priority": prio,
+            "express": express,
+            "reliability": zenoh.Reliability.RELIABLE,
+        }
         try:
-            self._publishers[key] = self.session.declare_publisher(
-                key,
-                congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
-                priority=prio,
-                express=express,
-                reliability=zenoh.Reliability.RELIABLE,
-            )
+            self._publishers[key] = self.session.declare_publisher(key, **options)
         except zenoh.ZError as exc:
             raise BusError(f"declare_publisher({key!r}): {exc}") from None
+        self._publisher_options[key] = options
 
     def publish(self, key: str, payload: bytes) -> None:
         """Put ``payload`` on ``key`` (declaring its publisher on first use, with DROP congestion)."""
@@ -537,12 +572,16 @@ class Bus:
             except Exception:  # a callback must never raise into zenoh
                 rx.refuse()
 
+        origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
+
+        def declare(session: zenoh.Session) -> zenoh.Subscriber:
+            return session.declare_subscriber(key_expr, on_sample, allowed_origin=origin)
+
         try:
-            origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
-            sub = self.session.declare_subscriber(key_expr, on_sample, allowed_origin=origin)
+            sub = declare(self.session)
         except zenoh.ZError as exc:
             raise BusError(f"declare_subscriber({key_expr!r}): {exc}") from None
-        return self._register(rx, sub)
+        return self._register(rx, sub, declare)
 
     # -- liveliness
     def declare_alive(self, key: str) -> AliveToken:
@@ -571,15 +610,20 @@ class Bus:
             except Exception:  # a callback must never raise into zenoh
                 rx.refuse()
 
+        def declare(session: zenoh.Session) -> zenoh.Subscriber:
+            return session.liveliness().declare_subscriber(key_expr, on_sample, history=history)
+
         try:
-            sub = self.session.liveliness().declare_subscriber(key_expr, on_sample, history=history)
+            sub = declare(self.session)
         except zenoh.ZError as exc:
             raise BusError(f"liveliness subscriber({key_expr!r}): {exc}") from None
-        return self._register(rx, sub)
+        return self._register(rx, sub, declare)
 
-    def _register(self, rx: Receiver, sub: zenoh.Subscriber) -> Receiver:
+    def _register(self, rx: Receiver, sub: zenoh.Subscriber,
+                  declare: Callable[[zenoh.Session], zenoh.Subscriber]) -> Receiver:
         self._subscribers.append(sub)
         self._receivers.append(rx)
+        self._declarers.append(declare)
         rx._undeclare = sub.undeclare
         return rx
 

@@ -292,6 +292,52 @@ def test_liveliness_token_undeclared_in_the_same_process():
         assert next_alive(watch)[:2] == (token.key, False)
 
 
+def _received_after_retries(rx: Receiver[object], send, attempts: int = 20) -> bytes:
+    """Send (``send()``) until ``rx`` gets something, a second's wait each: a reopened session's
+    subscriptions reach the other side shortly after its token does, not at the same instant."""
+    for _ in range(attempts):
+        send()
+        got = rx.get(1.0)
+        if got is not None:
+            return got.payload
+    raise AssertionError(f"nothing received after {attempts} sends")
+
+
+def test_reopen_declares_everything_again_on_a_new_session_and_keeps_the_receivers():
+    """Bus.reopen (the way out of a session a partition left split): the peer sees the token leave and
+    come back; the reopened bus's subscription, publisher and token work on the new session; the
+    receivers' handles and counters carry on; a receiver closed before stays closed."""
+    swarm, port = new_swarm(), free_port()
+    key_in, key_out = f"gwtest/{swarm}/in", f"gwtest/{swarm}/out"
+    token_key = keys.alive_key(swarm, "payload", "uav1")
+    a = Bus(ZenohSettings(mode="peer", listen=(loopback(port),), gossip_scouting=False)).open()
+    b = Bus(ZenohSettings(mode="peer", connect=(loopback(port),), gossip_scouting=False)).open()
+    try:
+        rx_a = a.subscribe(key_in)
+        closed = a.subscribe(f"gwtest/{swarm}/closed")
+        a.declare_publisher(key_out)
+        a.declare_alive(token_key)
+        watch = b.watch_alive(keys.alive_expr(swarm))
+        rx_b = b.subscribe(key_out)
+        assert next_alive(watch)[:2] == (token_key, True)
+        assert b.wait_for_subscribers(key_in, TIMEOUT_S)
+        assert _received_after_retries(rx_a, lambda: b.publish(key_in, b"before")) == b"before"
+        rx_a.drain()
+        closed.close()
+        zid = a.zid()
+
+        a.reopen()
+
+        assert a.reopened == 1 and a.zid() != zid
+        assert [next_alive(watch)[:2] for _ in range(2)] == [(token_key, False), (token_key, True)]
+        assert _received_after_retries(rx_a, lambda: b.publish(key_in, b"after")) == b"after"
+        assert _received_after_retries(rx_b, lambda: a.publish(key_out, b"out")) == b"out"
+        assert rx_a.received >= 2 and closed._undeclare is None
+    finally:
+        b.close()
+        a.close()
+
+
 def test_receiver_hands_items_across_threads_without_blocking_the_producer():
     rx: Receiver[int] = Receiver(capacity=3)
     assert rx.poll() is None and rx.get(0.01) is None
