@@ -29,8 +29,9 @@ Health: ``READY=1`` (sd_notify) and a ``READY`` log line once the bus, subscript
 link are up; ``WATCHDOG=1`` from the loop; a status line with the counters every
 ``process.status_interval_s`` (also ``STATUS=``); one log line per event worth a person's attention
 (link lost/back, pose lost/back, peer joined/left, peer silent (token present, no local batches for
-> 3 x ``fusion.peer_timeout_s``: counted ``peer_silent``, once per episode), first refusal of each
-reason, tracker restart).
+> 3 x ``fusion.peer_timeout_s``: counted ``peer_silent``, once per episode; the Zenoh session is then
+reopened, payload.adapters.zenoh_bus ``Bus.reopen``, again with a growing interval while it stays
+silent: counted ``zenoh_reopened``), first refusal of each reason, tracker restart).
 SIGTERM/SIGINT stop the loop; the bus closes (peers see the token go) and the link closes.
 """
 
@@ -38,6 +39,7 @@ from __future__ import annotations
 
 import bisect
 import logging
+import math
 import threading
 import time
 from collections import Counter, deque
@@ -54,7 +56,7 @@ from payload.adapters.mavlink_link import MavlinkLink, MavlinkLinkConfig
 from payload.adapters.sd_notify import Notifier
 from payload.adapters.service_pace import ServicePace
 from payload.adapters.timesync import ClockMapper
-from payload.adapters.zenoh_bus import PLAIN_WARNING, AliveEvent, Bus, Received
+from payload.adapters.zenoh_bus import PLAIN_WARNING, AliveEvent, Bus, BusError, Received
 from payload.config import Config
 from payload.conversion import detections_to_ground
 from payload.logs import LOGGER_NAME
@@ -73,6 +75,8 @@ MAV_SEVERITY_INFO = 6
 LOOP_WAIT_S = 0.02  # longest sleep of the loop: the MAVLink link is polled at least this often
 PEER_HISTORY = 8  # local batches kept per UAV (fusion picks the newest not after its time)
 PEER_SILENT_FACTOR = 3.0  # a live peer without local batches for this x fusion.peer_timeout_s is silent
+REOPEN_AFTER_FACTOR = 6.0  # while a peer is silent, the Zenoh session reopened every this x peer_timeout_s
+REOPEN_BACKOFF_MAX = 16  # ... doubling each time, up to this many times that
 PEER_AHEAD_S = 10.0  # a peer batch this much (plus the peer time-out) after our newest time is refused
 STATUSTEXT_PREFIX = "GW: "
 
@@ -127,6 +131,7 @@ class Counters:
     fused_published: int = 0
     peer_batches: int = 0
     peer_silent: int = 0  # episodes of a peer alive (token present) whose local batches stopped
+    zenoh_reopened: int = 0  # Zenoh sessions reopened for a silent peer (a session split after a heal)
     tracks_local: int = 0
     tracks_fused: int = 0
     statustexts: int = 0
@@ -199,6 +204,8 @@ class PayloadApp:
         self._alive: set[int] = set()
         self._peer_heard: dict[int, float] = {}  # wall time of each live peer's join or newest local batch
         self._peer_silent: set[int] = set()  # live peers in a silence episode (logged once each)
+        self._reopened_at = -math.inf  # wall time of the last Zenoh session reopen
+        self._silent_reopens = 0  # reopens since some peer went silent (the interval doubles with each)
         self._pending: deque[_Pending] = deque()
         self._last_scan_s: float | None = None
         self._newest_detection_s: float | None = None  # newest scan time taken in (used or not)
@@ -349,8 +356,13 @@ class PayloadApp:
     def _watch_peer_silence(self) -> None:
         """Count (``peer_silent``) and log once per episode a peer whose token is present but whose local
         batches stopped for > ``PEER_SILENT_FACTOR`` x ``fusion.peer_timeout_s`` of wall time (issue 7: a
-        Zenoh link gone stale after a heal keeps the token and loses the data)."""
-        limit = PEER_SILENT_FACTOR * self.config.fusion.fusion.peer_timeout_s
+        Zenoh session left split after a heal keeps the token and loses the data,
+        eclipse-zenoh/zenoh#2806). While any peer is silent the session is reopened
+        (:meth:`_reopen_bus`): at once (but never twice within ``REOPEN_AFTER_FACTOR`` x the time-out),
+        then after that interval, doubling up to ``REOPEN_BACKOFF_MAX`` times it while a peer stays silent
+        (a peer that hangs with its token present must not keep the others' view of this UAV flapping)."""
+        timeout = self.config.fusion.fusion.peer_timeout_s
+        limit = PEER_SILENT_FACTOR * timeout
         now = self.wall()
         for uav, heard in self._peer_heard.items():
             if uav not in self._peer_silent and now - heard > limit:
@@ -358,6 +370,27 @@ class PayloadApp:
                 self.counters.peer_silent += 1
                 self.log.warning("peer uav %d silent: token present, no local tracks for %.1f s (> %.1f s)",
                                  uav, now - heard, limit)
+        if not self._peer_silent:
+            self._silent_reopens = 0
+            return
+        doubling = min(2 ** max(self._silent_reopens - 1, 0), REOPEN_BACKOFF_MAX)
+        if now - self._reopened_at >= doubling * REOPEN_AFTER_FACTOR * timeout:
+            self._silent_reopens += 1
+            self._reopen_bus(f"silent peer(s) {sorted(self._peer_silent)}")
+
+    def _reopen_bus(self, why: str) -> None:
+        """A new Zenoh session with every declaration again (Bus.reopen; the receivers and their queues
+        kept). A failure is logged and counted (``errors``) and retried at the next due time."""
+        assert self.bus is not None
+        self._reopened_at = self.wall()
+        try:
+            self.bus.reopen()
+        except BusError as exc:
+            self.counters.errors["zenoh_reopen"] += 1
+            self.log.error("zenoh session reopen failed (%s): %s", why, exc)
+            return
+        self.counters.zenoh_reopened += 1
+        self.log.warning("zenoh session reopened (%s): new zid %s", why, self.bus.zid())
 
     def _refuse_tracks(self, reason: str, detail: str) -> None:
         self.counters.refused_tracks[reason] += 1
@@ -645,7 +678,7 @@ class PayloadApp:
             f"stale_pose={c.stale_pose_batches}[{_summary(c.stale_reasons)}] "
             f"tracks_local={c.tracks_local} tracks_fused={c.tracks_fused} "
             f"peers={len(self._alive)}{sorted(self._alive)} fusing={list(fusing)} "
-            f"peer_batches={c.peer_batches} peer_silent={c.peer_silent} "
+            f"peer_batches={c.peer_batches} peer_silent={c.peer_silent} zenoh_reopened={c.zenoh_reopened} "
             f"peer_refused={_summary(c.refused_tracks)} "
             f"published_local={c.local_published} published_fused={c.fused_published} "
             f"zenoh_dropped={bus['dropped']} errors={_summary(c.errors)} "

@@ -13,14 +13,15 @@ import pytest
 
 from payload import keys, wire
 from payload.adapters.sd_notify import Notifier
-from payload.adapters.zenoh_bus import AliveEvent, Received
-from payload.app import LOGGER_NAME, PEER_SILENT_FACTOR, PayloadApp
+from payload.adapters.zenoh_bus import AliveEvent, BusError, Received
+from payload.app import LOGGER_NAME, PEER_SILENT_FACTOR, REOPEN_AFTER_FACTOR, PayloadApp
 from payload.config import parse_config
 from payload.tracking.ids import make_track_id
 
 SWARM = f"sil{os.getpid() % 100000}"
 PEER_TIMEOUT_S = 2.0
 LIMIT_S = PEER_SILENT_FACTOR * PEER_TIMEOUT_S
+REOPEN_S = REOPEN_AFTER_FACTOR * PEER_TIMEOUT_S
 
 
 class FakeLink:
@@ -153,3 +154,50 @@ def test_silence_needs_the_token_batches_of_a_peer_not_alive_are_not_watched(app
     app.fake_wall.t += 10 * LIMIT_S
     app.step()
     assert app.counters.peer_silent == 0 and 4 not in app._peer_heard
+
+
+def test_a_silent_peer_reopens_the_session_at_once_then_with_a_doubling_interval(app, caplog):
+    """The way out of a session left split after a heal (eclipse-zenoh/zenoh#2806): reopened (a new
+    zid, the subscriptions kept) when a peer goes silent, again after REOPEN_S, 2 REOPEN_S, ... while it
+    stays silent; a batch from it ends that, and the next silence reopens at once again."""
+    caplog.set_level(logging.WARNING, logger=LOGGER_NAME)
+    zid = app.bus.zid()
+    alive(app, 2, True)
+    app.fake_wall.t += LIMIT_S + 0.1
+    app.step()
+    assert app.counters.zenoh_reopened == 1 and app.bus.zid() != zid
+    assert any("zenoh session reopened (silent peer(s) [2])" in r.getMessage() for r in caplog.records)
+    reopened_at = []
+    for _ in range(int(8 * REOPEN_S)):  # 8 REOPEN_S of silence: reopens after 1, then 2 and 4 more
+        app.fake_wall.t += 1.0
+        before = app.counters.zenoh_reopened
+        app.step()
+        if app.counters.zenoh_reopened > before:
+            reopened_at.append(app.fake_wall.t)
+    gaps = np.diff([app.fake_wall.t - 8 * REOPEN_S, *reopened_at])
+    assert np.allclose(gaps, [REOPEN_S, 2 * REOPEN_S, 4 * REOPEN_S], atol=1.0), gaps
+    assert app.counters.peer_silent == 1 and "zenoh_reopened=4" in app.status_line()
+    batch(app, 2, 1.0)  # heard again: the next silence starts the schedule from the beginning
+    app.step()
+    app.fake_wall.t += LIMIT_S + 0.1
+    app.step()
+    assert app.counters.peer_silent == 2 and app.counters.zenoh_reopened == 5
+    batch(app, 2, 2.0)  # the reopened session still takes the subscriptions' samples: tracks arrive
+    assert app._peer_heard[2] == app.fake_wall.t
+
+
+def test_a_reopen_that_fails_is_counted_and_the_payload_goes_on(app, monkeypatch):
+    def refuse() -> None:
+        raise BusError("zenoh.open (peer) failed: no")
+
+    monkeypatch.setattr(app.bus, "reopen", refuse)
+    alive(app, 2, True)
+    app.fake_wall.t += LIMIT_S + 0.1
+    app.step()
+    assert app.counters.errors["zenoh_reopen"] == 1 and app.counters.zenoh_reopened == 0
+    app.fake_wall.t += REOPEN_S + 0.1  # tried again when due
+    app.step()
+    assert app.counters.errors["zenoh_reopen"] == 2
+    batch(app, 2, 1.0)
+    app.step()
+    assert app.counters.peer_silent == 1 and app._peer_heard[2] == app.fake_wall.t
