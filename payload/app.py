@@ -205,6 +205,8 @@ class PayloadApp:
         self._peer_heard: dict[int, float] = {}  # wall time of each live peer's join or newest local batch
         self._peer_silent: set[int] = set()  # live peers in a silence episode (logged once each)
         self._reopened_at = -math.inf  # wall time of the last Zenoh session reopen
+        self._peer_sent: set[int] = set()  # live peers whose local batches came since their join
+        self._published_at = -math.inf  # wall time of this UAV's last local batch
         self._silent_reopens = 0  # reopens since some peer went silent (the interval doubles with each)
         self._pending: deque[_Pending] = deque()
         self._last_scan_s: float | None = None
@@ -349,6 +351,7 @@ class PayloadApp:
             self._alive.discard(uav)
             self._peer_heard.pop(uav, None)
             self._peer_silent.discard(uav)
+            self._peer_sent.discard(uav)
             self._batches.pop(uav, None)
             self._peer_fused.pop(uav, None)
             self.log.warning("peer uav %d left (%d peers): its tracks no longer count", uav, len(self._alive))
@@ -357,7 +360,8 @@ class PayloadApp:
         """Count (``peer_silent``) and log once per episode a peer whose token is present but whose local
         batches stopped for > ``PEER_SILENT_FACTOR`` x ``fusion.peer_timeout_s`` of wall time (issue 7: a
         Zenoh session left split after a heal keeps the token and loses the data,
-        eclipse-zenoh/zenoh#2806). While any peer is silent the session is reopened
+        eclipse-zenoh/zenoh#2806). While a peer that had sent since its join is silent and this UAV
+        itself publishes (its sensor scanning: a quiet sky silences every peer alike), the session is reopened
         (:meth:`_reopen_bus`): at once (but never twice within ``REOPEN_AFTER_FACTOR`` x the time-out),
         then after that interval, doubling up to ``REOPEN_BACKOFF_MAX`` times it while a peer stays silent
         (a peer that hangs with its token present must not keep the others' view of this UAV flapping)."""
@@ -373,6 +377,8 @@ class PayloadApp:
         if not self._peer_silent:
             self._silent_reopens = 0
             return
+        if not (self._peer_silent & self._peer_sent) or now - self._published_at > limit:
+            return  # a peer that never sent, or this UAV not scanning either: quiet, not split
         doubling = min(2 ** max(self._silent_reopens - 1, 0), REOPEN_BACKOFF_MAX)
         if now - self._reopened_at >= doubling * REOPEN_AFTER_FACTOR * timeout:
             self._silent_reopens += 1
@@ -411,6 +417,7 @@ class PayloadApp:
         if msg.kind == "local" and msg.uav_id in self._alive:
             self._peer_heard[msg.uav_id] = self.wall()  # heard, even if refused below
             self._peer_silent.discard(msg.uav_id)
+            self._peer_sent.add(msg.uav_id)
         owner = msg.track_id >> np.uint64(UAV_SHIFT)
         if msg.kind == "local" and (owner != msg.uav_id).any():
             # local ids carry their UAV (payload.tracking.ids): another UAV's ids would collide in fusion
@@ -593,6 +600,7 @@ class PayloadApp:
         self._local_seq = (self._local_seq + 1) & 0xFFFFFFFF
         self.bus.publish(self.key_local, wire.encode(batch))
         self.counters.local_published += 1
+        self._published_at = self.wall()
         return batch
 
     def _fusion_inputs(self, t_fuse: float) -> dict[int, wire.TrackBatch]:

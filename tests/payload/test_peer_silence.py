@@ -156,34 +156,62 @@ def test_silence_needs_the_token_batches_of_a_peer_not_alive_are_not_watched(app
     assert app.counters.peer_silent == 0 and 4 not in app._peer_heard
 
 
+def scanning(app: PayloadApp) -> None:
+    """This UAV publishing its local tracks now (its sensor scanning), as _publish_local notes it."""
+    app._published_at = app.fake_wall.t
+
+
+def step_scanning(app: PayloadApp, dt_s: float) -> None:
+    app.fake_wall.t += dt_s
+    scanning(app)
+    app.step()
+
+
 def test_a_silent_peer_reopens_the_session_at_once_then_with_a_doubling_interval(app, caplog):
     """The way out of a session left split after a heal (eclipse-zenoh/zenoh#2806): reopened (a new
-    zid, the subscriptions kept) when a peer goes silent, again after REOPEN_S, 2 REOPEN_S, ... while it
-    stays silent; a batch from it ends that, and the next silence reopens at once again."""
+    zid, the subscriptions kept) when a peer that had sent goes silent while this UAV scans, again after
+    REOPEN_S, 2 REOPEN_S, ... while it stays silent; a batch from it ends that, and the next silence
+    reopens at once again."""
     caplog.set_level(logging.WARNING, logger=LOGGER_NAME)
     zid = app.bus.zid()
     alive(app, 2, True)
-    app.fake_wall.t += LIMIT_S + 0.1
-    app.step()
+    batch(app, 2, 0.5)
+    step_scanning(app, LIMIT_S + 0.1)
     assert app.counters.zenoh_reopened == 1 and app.bus.zid() != zid
     assert any("zenoh session reopened (silent peer(s) [2])" in r.getMessage() for r in caplog.records)
     reopened_at = []
     for _ in range(int(8 * REOPEN_S)):  # 8 REOPEN_S of silence: reopens after 1, then 2 and 4 more
-        app.fake_wall.t += 1.0
         before = app.counters.zenoh_reopened
-        app.step()
+        step_scanning(app, 1.0)
         if app.counters.zenoh_reopened > before:
             reopened_at.append(app.fake_wall.t)
     gaps = np.diff([app.fake_wall.t - 8 * REOPEN_S, *reopened_at])
     assert np.allclose(gaps, [REOPEN_S, 2 * REOPEN_S, 4 * REOPEN_S], atol=1.0), gaps
     assert app.counters.peer_silent == 1 and "zenoh_reopened=4" in app.status_line()
     batch(app, 2, 1.0)  # heard again: the next silence starts the schedule from the beginning
-    app.step()
-    app.fake_wall.t += LIMIT_S + 0.1
-    app.step()
+    step_scanning(app, 0.0)
+    step_scanning(app, LIMIT_S + 0.1)
     assert app.counters.peer_silent == 2 and app.counters.zenoh_reopened == 5
     batch(app, 2, 2.0)  # the reopened session still takes the subscriptions' samples: tracks arrive
     assert app._peer_heard[2] == app.fake_wall.t
+
+
+def test_no_reopen_for_a_quiet_sky_or_a_peer_that_never_sent(app):
+    """Silence alone is not a split: a peer that never sent since its join, or every peer quiet while
+    this UAV publishes nothing either (no traffic, the sensor off), leaves the session alone; counted
+    ``peer_silent`` all the same."""
+    alive(app, 3, True)  # never sends
+    for _ in range(5):
+        step_scanning(app, REOPEN_S)
+    assert app.counters.peer_silent == 1 and app.counters.zenoh_reopened == 0
+    alive(app, 2, True)
+    batch(app, 2, 0.5)
+    for _ in range(5):  # peer 2 silent too, but this UAV is not scanning either
+        app.fake_wall.t += REOPEN_S
+        app.step()
+    assert app.counters.peer_silent == 2 and app.counters.zenoh_reopened == 0
+    step_scanning(app, 0.1)  # this UAV scans again, peer 2 (which had sent) still silent: a split
+    assert app.counters.zenoh_reopened == 1
 
 
 def test_a_reopen_that_fails_is_counted_and_the_payload_goes_on(app, monkeypatch):
@@ -192,11 +220,10 @@ def test_a_reopen_that_fails_is_counted_and_the_payload_goes_on(app, monkeypatch
 
     monkeypatch.setattr(app.bus, "reopen", refuse)
     alive(app, 2, True)
-    app.fake_wall.t += LIMIT_S + 0.1
-    app.step()
+    batch(app, 2, 0.5)
+    step_scanning(app, LIMIT_S + 0.1)
     assert app.counters.errors["zenoh_reopen"] == 1 and app.counters.zenoh_reopened == 0
-    app.fake_wall.t += REOPEN_S + 0.1  # tried again when due
-    app.step()
+    step_scanning(app, REOPEN_S + 0.1)  # tried again when due
     assert app.counters.errors["zenoh_reopen"] == 2
     batch(app, 2, 1.0)
     app.step()
