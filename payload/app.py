@@ -31,7 +31,8 @@ link are up; ``WATCHDOG=1`` from the loop; a status line with the counters every
 (link lost/back, pose lost/back, peer joined/left, peer silent (token present, no local batches for
 > 3 x ``fusion.peer_timeout_s``: counted ``peer_silent``, once per episode; the Zenoh session is then
 reopened, payload.adapters.zenoh_bus ``Bus.reopen``, again with a growing interval while it stays
-silent: counted ``zenoh_reopened``), first refusal of each reason, tracker restart).
+silent: counted ``zenoh_reopened``; a peer whose token the new session does not show within a peer
+time-out is taken as gone), first refusal of each reason, tracker restart).
 SIGTERM/SIGINT stop the loop; the bus closes (peers see the token go) and the link closes.
 """
 
@@ -208,6 +209,7 @@ class PayloadApp:
         self._peer_sent: set[int] = set()  # live peers whose local batches came since their join
         self._published_at = -math.inf  # wall time of this UAV's last local batch
         self._silent_reopens = 0  # reopens since some peer went silent (the interval doubles with each)
+        self._unconfirmed: set[int] = set()  # live peers whose token a reopened session has not yet shown
         self._pending: deque[_Pending] = deque()
         self._last_scan_s: float | None = None
         self._newest_detection_s: float | None = None  # newest scan time taken in (used or not)
@@ -343,18 +345,24 @@ class PayloadApp:
         uav = int(ident[3:])
         if uav == self.uav_id:
             return
+        if ev.alive:
+            self._unconfirmed.discard(uav)
         if ev.alive and uav not in self._alive:
             self._alive.add(uav)
             self._peer_heard[uav] = self.wall()
             self.log.info("peer uav %d joined (%d peers)", uav, len(self._alive))
         elif not ev.alive and uav in self._alive:
-            self._alive.discard(uav)
-            self._peer_heard.pop(uav, None)
-            self._peer_silent.discard(uav)
-            self._peer_sent.discard(uav)
-            self._batches.pop(uav, None)
-            self._peer_fused.pop(uav, None)
-            self.log.warning("peer uav %d left (%d peers): its tracks no longer count", uav, len(self._alive))
+            self._peer_left(uav, "left")
+
+    def _peer_left(self, uav: int, how: str) -> None:
+        self._alive.discard(uav)
+        self._peer_heard.pop(uav, None)
+        self._peer_silent.discard(uav)
+        self._peer_sent.discard(uav)
+        self._unconfirmed.discard(uav)
+        self._batches.pop(uav, None)
+        self._peer_fused.pop(uav, None)
+        self.log.warning("peer uav %d %s (%d peers): its tracks no longer count", uav, how, len(self._alive))
 
     def _watch_peer_silence(self) -> None:
         """Count (``peer_silent``) and log once per episode a peer whose token is present but whose local
@@ -368,6 +376,9 @@ class PayloadApp:
         timeout = self.config.fusion.fusion.peer_timeout_s
         limit = PEER_SILENT_FACTOR * timeout
         now = self.wall()
+        if self._unconfirmed and now - self._reopened_at > timeout:
+            for uav in sorted(self._unconfirmed):  # the old session's ghost: no token on the new one
+                self._peer_left(uav, "gone (its token not on the reopened session)")
         for uav, heard in self._peer_heard.items():
             if uav not in self._peer_silent and now - heard > limit:
                 self._peer_silent.add(uav)
@@ -396,6 +407,7 @@ class PayloadApp:
             self.log.error("zenoh session reopen failed (%s): %s", why, exc)
             return
         self.counters.zenoh_reopened += 1
+        self._unconfirmed = set(self._alive)  # the new session's liveliness history re-announces the live
         self.log.warning("zenoh session reopened (%s): new zid %s", why, self.bus.zid())
 
     def _refuse_tracks(self, reason: str, detail: str) -> None:

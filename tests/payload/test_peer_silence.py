@@ -161,10 +161,16 @@ def scanning(app: PayloadApp) -> None:
     app._published_at = app.fake_wall.t
 
 
-def step_scanning(app: PayloadApp, dt_s: float) -> None:
+def step_scanning(app: PayloadApp, dt_s: float, peers: tuple[int, ...] = (2,)) -> None:
+    """dt_s later, this UAV scanning; after a reopen, the new session's liveliness history announces
+    ``peers`` (their tokens present), as Bus.watch_alive(history=True) does."""
     app.fake_wall.t += dt_s
     scanning(app)
+    before = app.counters.zenoh_reopened
     app.step()
+    if app.counters.zenoh_reopened > before:
+        for uav in peers:
+            alive(app, uav, True)
 
 
 def test_a_silent_peer_reopens_the_session_at_once_then_with_a_doubling_interval(app, caplog):
@@ -228,3 +234,18 @@ def test_a_reopen_that_fails_is_counted_and_the_payload_goes_on(app, monkeypatch
     batch(app, 2, 1.0)
     app.step()
     assert app.counters.peer_silent == 1 and app._peer_heard[2] == app.fake_wall.t
+
+
+def test_a_peer_whose_token_the_reopened_session_does_not_show_is_gone(app, caplog):
+    """A token the old session still held but the new one's liveliness history does not announce
+    was a ghost: after a peer time-out the peer is taken as gone (its tracks no longer count)."""
+    caplog.set_level(logging.WARNING, logger=LOGGER_NAME)
+    alive(app, 2, True)
+    alive(app, 3, True)
+    batch(app, 2, 0.5)
+    batch(app, 3, 0.5)
+    step_scanning(app, LIMIT_S + 0.1, peers=(3,))  # reopened; only 3 announced on the new session
+    assert app.counters.zenoh_reopened == 1 and app._alive == {2, 3}
+    step_scanning(app, PEER_TIMEOUT_S + 0.1, peers=())
+    assert app._alive == {3}
+    assert any("peer uav 2 gone" in r.getMessage() for r in caplog.records)
