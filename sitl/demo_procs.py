@@ -35,10 +35,21 @@ def script(name: str) -> str:
     return str(p) if p.exists() else name
 
 
+_HANDED_OUT: set[int] = set()  # TCP ports free_tcp_port has returned in this process
+
+
 def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A TCP port free on loopback now and not returned before by this process: the kernel may hand
+    the same ephemeral port to consecutive binds, and callers take several before anything listens on
+    them (two payloads given one port: the second one's listener fails, "Address already in use")."""
+    for _ in range(200):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        if port not in _HANDED_OUT:
+            _HANDED_OUT.add(port)
+            return port
+    raise RuntimeError("no loopback TCP port not handed out already")
 
 
 def _free_base(kind: int, n: int, step: int) -> int:

@@ -13,7 +13,6 @@ import os
 import queue
 import re
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -26,38 +25,10 @@ import numpy as np
 
 from payload import keys, wire
 from payload.adapters.zenoh_bus import Bus, ZenohSettings
+from sitl.demo_procs import free_tcp_port, free_udp_base  # noqa: F401 -- the tests' helpers
 
 VENV_BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[2]
-
-
-def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def free_udp_base(n: int, step: int = 10) -> int:
-    """A UDP port ``p`` with ``p + step k`` free for k < n (sitl's numbering of instances)."""
-    for _ in range(200):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        if base + step * (n - 1) > 65535:
-            continue
-        socks = []
-        try:
-            for k in range(n):
-                u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(u)
-                u.bind(("127.0.0.1", base + step * k))
-            return base
-        except OSError:
-            continue
-        finally:
-            for u in socks:
-                u.close()
-    raise RuntimeError("no free UDP port range")
 
 
 def loopback(port: int) -> str:
