@@ -218,16 +218,19 @@ NUMERIC = [(s, k, v) for s, k, v in FIELDS if isinstance(v, int | float) and not
 def test_absurd_numbers_are_refused_by_the_field_name(section, key, value):
     absurd = [-(2**63), 2**63, -1e308, 1e308]
     absurd += [] if isinstance(value, int) else [math.nan, math.inf, -math.inf]
-    refused = 0
+    accepted = []
     for v in absurd:
         data = {s: dict(t) for s, t in BASE.items()}
         data[section][key] = v
         try:
             parse_config(data)
         except ConfigError as err:
-            refused += 1
             assert err.field == f"{section}.{key}", str(err)
-    assert refused >= len(absurd) - 1  # at most one end of the real line may be meaningful (e.g. no maximum)
+        else:
+            accepted.append(v)
+    # at most one end of the real line may be meaningful (a field with no maximum, say); NaN and the
+    # infinities never are
+    assert len(accepted) <= 1 and all(math.isfinite(v) for v in accepted), accepted
 
 
 EXAMPLE_TEXT = EXAMPLE.read_text(encoding="utf-8")
