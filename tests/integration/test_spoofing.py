@@ -263,7 +263,8 @@ status_interval_s = 1.0
         captured = [uav.frame(hb) for _ in range(2)]
         for f in captured:
             uav.send(f)
-        mark = gcs.heartbeats_after(0)
+        gl.wait_line(r"status: .* links_up=2/2 ", WAIT_S)  # the UAV link heard the genuine frames (GCS + UAV)
+        gcs.heartbeats_after(len(gcs.msgs))  # two loop passes later, a report would be out
         assert gcs.security_texts("") == []  # genuine frames: nothing to report
 
         # --- replay into the UAV link
