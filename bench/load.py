@@ -317,8 +317,8 @@ def run(args: argparse.Namespace, work: Path) -> dict:
                           f"udpin:127.0.0.1:{console_port}"], r"console: listening on")
         for i in range(n):
             cfg = work / f"payload{i + 1}.toml"
-            text = payload_toml(i + 1, swarm, udp_base + 10 * i, eps[i], eps[:i], work / f"state{i + 1}")
-            cfg.write_text(text.replace("status_interval_s = 5.0", f"status_interval_s = {STATUS_S}"))
+            cfg.write_text(payload_toml(i + 1, swarm, udp_base + 10 * i, eps[i], eps[:i],
+                                        work / f"state{i + 1}", status_interval_s=STATUS_S))
             start(payloads[i], [script("groundwatch-payload"), "--config", str(cfg)], r"READY uav=\d+")
         gl = work / "groundlink.toml"
         gl.write_text(groundlink_toml(swarm, eps[n + 1], eps[:n], console_port, tcp_base, work / "record.db",

@@ -68,7 +68,8 @@ def write_traffic(path: Path, seed: int, vehicles: int, duration_s: float, weave
     return len(traffic)
 
 
-def payload_toml(uav: int, swarm: str, udp_port: int, listen: str, connect: list[str], state: Path) -> str:
+def payload_toml(uav: int, swarm: str, udp_port: int, listen: str, connect: list[str], state: Path,
+                 status_interval_s: float = 5.0) -> str:
     # sped-up runs multiply wall-clock jitter: the same slack as tests/integration/procs.SPEEDUP_SLACK
     return f"""
 [uav]
@@ -89,7 +90,7 @@ peer_timeout_s = 4.0
 max_gap_s = 1.5
 max_wait_s = 2.0
 [process]
-status_interval_s = 5.0
+status_interval_s = {status_interval_s}
 state_directory = "{state}"
 """
 
