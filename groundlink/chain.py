@@ -56,7 +56,7 @@ import numpy as np
 
 from groundlink.behaviours import LEVELS, Kinematics, Library, Raised, load_library
 from groundlink.behaviours.evaluate import evidence_value, window_condition
-from groundlink.behaviours.features import sample_interval_s, window_values
+from groundlink.behaviours.features import sample_intervals_s, window_values
 from groundlink.maths.matching import collapse_runs, is_subsequence, mode_string
 from groundlink.maths.modes import classify_many, decision_lag_samples
 from groundlink.maths.smoothing import fixed_lag_smooth, rts_smooth
@@ -911,19 +911,15 @@ def _feature_at(name: str, jobs: list[_Job], qj: np.ndarray, qk: np.ndarray, win
 
 
 def _sample_intervals(jobs: list[_Job], used: list[int], window: int) -> dict[int, float]:
-    """groundlink.behaviours.features.sample_interval_s of each used job's windows (the samples
+    """groundlink.behaviours.features.sample_intervals_s of each used job's windows (the samples
     :func:`_laid_end_to_end` lays down for it), jobs of one length at once."""
     by_len: dict[int, list[int]] = {}
     for j in used:
         by_len.setdefault(jobs[j].last + 1 - _first_read(jobs[j], window), []).append(j)
     out: dict[int, float] = {}
-    for n, js in by_len.items():
-        if n < 2:
-            out.update((j, sample_interval_s(np.zeros(n))) for j in js)
-            continue
+    for js in by_len.values():
         t = np.stack([jobs[j].tr.t_s[_first_read(jobs[j], window) : jobs[j].last + 1] for j in js])
-        med = np.median(np.diff(t, axis=1), axis=1)
-        out.update((j, round(float(m), 6)) for j, m in zip(js, med.tolist(), strict=True))
+        out.update(zip(js, sample_intervals_s(t), strict=True))
     return out
 
 

@@ -199,11 +199,18 @@ def window_values(
     return np.sqrt(var)
 
 
-def sample_interval_s(t_s: np.ndarray) -> float:
-    """The median interval of the times ``t_s`` (K,), rounded to the microsecond (0.5 s, the paper's
-    T_s, for fewer than two samples): the interval ``weave_z``'s templates are laid on."""
+def sample_intervals_s(t_s: np.ndarray) -> list[float]:
+    """The median interval of each row of times ``t_s`` (n, K), rounded to the microsecond (0.5 s, the
+    paper's T_s, for rows of fewer than two samples): the interval ``weave_z``'s templates are laid on."""
     t = np.asarray(t_s, float)
-    return round(float(np.median(np.diff(t))), 6) if t.shape[0] > 1 else 0.5
+    if t.shape[1] < 2:
+        return [0.5] * t.shape[0]
+    return [round(m, 6) for m in np.median(np.diff(t, axis=1), axis=1).tolist()]
+
+
+def sample_interval_s(t_s: np.ndarray) -> float:
+    """:func:`sample_intervals_s` of one track's times ``t_s`` (K,)."""
+    return sample_intervals_s(np.asarray(t_s, float)[None])[0]
 
 
 RIVAL_CHANGES_S = (2.0, 4.0)
