@@ -3,21 +3,15 @@
 from __future__ import annotations
 
 import os
-import socket
 
 from groundlink.adapters.zenoh_alerts import ZenohAlerts
 from groundlink.alerts import RaisedBehaviour, make_alert
 from payload import keys
 from payload.adapters.zenoh_bus import Bus, ZenohSettings
 from payload.wire import Alert, decode
+from sitl.demo_procs import free_tcp_port as free_port
 
 TIMEOUT_S = 10.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_alert_published_on_the_alerts_key_decodes_to_the_same_alert():

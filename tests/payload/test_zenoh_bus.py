@@ -11,7 +11,6 @@ import json
 import os
 import selectors
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -24,17 +23,12 @@ import pytest
 
 from payload import keys, wire
 from payload.adapters.zenoh_bus import AliveEvent, Bus, BusError, Receiver, ZenohSettings, build_config
+from sitl.demo_procs import free_tcp_port as free_port
 
 HELPER = Path(__file__).with_name("zenoh_peer_helper.py")
 REPO = Path(__file__).resolve().parents[2]
 TIMEOUT_S = 20.0
 _swarm_counter = itertools.count()
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def new_swarm() -> str:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 import selectors
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -25,17 +24,12 @@ from payload.adapters import zenoh_certs
 from payload.adapters.zenoh_acl import swarm_access_control
 from payload.adapters.zenoh_bus import Bus, TlsSettings, ZenohSettings, build_config
 from payload.config import ZenohSection
+from sitl.demo_procs import free_tcp_port as free_port
 
 HELPER = Path(__file__).with_name("zenoh_tls_helper.py")
 REPO = Path(__file__).resolve().parents[2]
 TIMEOUT_S = 20.0
 SWARM = "tls"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")

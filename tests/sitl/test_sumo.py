@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import csv
 import json
-import socket
 import sys
 
 import numpy as np
@@ -14,6 +13,7 @@ import pytest
 from payload.maths.measurement import spherical_to_ground
 from sitl.cli import main
 from sitl.clock import SimClock
+from sitl.demo_procs import free_tcp_port as free_port
 from sitl.flight import OrbitFlight
 from sitl.gimbal import FixedPointing, Gimbal
 from sitl.run import traffic_centre
@@ -26,12 +26,6 @@ needs_sumo = pytest.mark.skipif(
     not sumo_available(), reason="SUMO is not importable: install the sumo extra (pip install -e '.[sumo]')"
 )
 GRID, BLOCK_M, VEHICLES, DURATION_S = 3, 200.0, 20, 60.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
