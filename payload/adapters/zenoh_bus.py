@@ -31,6 +31,9 @@ Quirks of zenoh-python 1.x this module absorbs (see also the test helper):
   with a ValueError naming the field.
 - ``zenoh.RingChannel`` drops silently and ``zenoh.FifoChannel`` blocks zenoh's thread when full;
   hence the counting Python-side :class:`Receiver`.
+- The send queue holds 2 batches of 64 kB per priority by default: a message of four or more
+  fragments, put with congestion control DROP, is lost when the send thread is slow to run (a busy
+  CPU, not the network); the builder sets :data:`TX_QUEUE_BATCHES`.
 - Liveliness: a token's DELETE reaches watchers when its session closes or its process dies (the
   TCP link closes); ``history=True`` reports tokens already present.
 
@@ -72,6 +75,15 @@ _ENDPOINT_RE = re.compile(
 )
 _EXTRA_KEY_RE = re.compile(r"[a-z_]+(/[a-z_0-9]+)*")
 _RESERVED_EXTRA = ("mode", "listen", "connect", "scouting")
+TX_QUEUE_BATCHES = 16
+"""Batches (of ``transport/link/tx/batch_size``, 64 kB) each priority's send queue holds: zenoh's
+limit, against its default of 2. A 1,000-track batch is ~256 kB (four fragments); with 2 slots
+each put waits on the send thread for every further fragment, at most
+``congestion_control/drop/max_wait_before_drop_fragments`` (50 ms), and a loaded 2-core machine
+missed that: whole batches were dropped, on an idle loopback link. 16 slots take ~1 MB in flight per
+priority before DROP publishers drop (memory is allocated lazily). ``extra`` may override it."""
+_TX_PRIORITIES = ("control", "real_time", "interactive_high", "interactive_low", "data_high", "data",
+                  "data_low", "background")
 PLAIN_WARNING = (
     "ZENOH IS PLAIN: no TLS, no authentication, no access control; anyone on the network can join, "
     "inject tracks or alerts and listen (demo only; configure [zenoh.tls], README 'Zenoh TLS and "
@@ -255,6 +267,7 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
         ("connect/endpoints", list(settings.connect)),
         ("scouting/multicast/enabled", settings.multicast_scouting),
         ("scouting/gossip/enabled", settings.gossip_scouting),
+        *((f"transport/link/tx/queue/size/{prio}", TX_QUEUE_BATCHES) for prio in _TX_PRIORITIES),
         *(settings.tls.config_items() if settings.tls is not None else ()),
         *settings.extra.items(),
     ]

@@ -22,7 +22,15 @@ import numpy as np
 import pytest
 
 from payload import keys, wire
-from payload.adapters.zenoh_bus import AliveEvent, Bus, BusError, Receiver, ZenohSettings, build_config
+from payload.adapters.zenoh_bus import (
+    TX_QUEUE_BATCHES,
+    AliveEvent,
+    Bus,
+    BusError,
+    Receiver,
+    ZenohSettings,
+    build_config,
+)
 from sitl.demo_procs import free_tcp_port as free_port
 
 HELPER = Path(__file__).with_name("zenoh_peer_helper.py")
@@ -157,14 +165,16 @@ def sample_messages() -> list[bytes]:
     return [wire.encode(dets), wire.encode(tracks), wire.encode(alert)]
 
 
-def exchange_and_refuse(bus: Bus, k: dict[str, str], out: Receiver, refused: Receiver) -> None:
+def exchange_and_refuse(
+    bus: Bus, k: dict[str, str], out: Receiver, refused: Receiver, helper: Helper | None = None
+) -> None:
     """Messages cross to the helper process, are decoded there and come back re-encoded identically;
     malformed ones come back as the helper's refusal reason."""
     assert bus.wait_for_subscribers(k["sub"], TIMEOUT_S), "the helper's subscriber never matched"
     for data in sample_messages():
         bus.publish(k["sub"], data)
         got = out.get(TIMEOUT_S)
-        assert got is not None, "no echo from the helper"
+        assert got is not None, f"no echo from the helper: {helper.diagnostics() if helper else '?'}"
         assert got.key == k["pub"] and got.payload == data
     good = sample_messages()[1]
     for bad, reason in (
@@ -197,7 +207,7 @@ def test_peer_to_peer_across_processes_with_liveliness(helpers):
         zid = helper.wait_ready()
         assert zid != bus.zid()
         assert next_alive(alive)[:2] == (k["alive"], True)
-        exchange_and_refuse(bus, k, out, refused)
+        exchange_and_refuse(bus, k, out, refused, helper)
         helper.kill()
         assert next_alive(alive)[:2] == (k["alive"], False)
         assert bus.stats()["dropped"] == 0
@@ -219,7 +229,7 @@ def test_clients_through_a_router_process(helpers):
         # declared after the helper's token exists: history reports it as a join
         alive = bus.watch_alive(keys.alive_expr(swarm, "payload"), history=True)
         assert next_alive(alive)[:2] == (k["alive"], True)
-        exchange_and_refuse(bus, k, out, refused)
+        exchange_and_refuse(bus, k, out, refused, helper)
         helper.kill()
         assert next_alive(alive)[:2] == (k["alive"], False)
     assert router.proc.poll() is None, "the router died"
@@ -332,6 +342,27 @@ def test_reopen_declares_everything_again_on_a_new_session_and_keeps_the_receive
         a.close()
 
 
+def test_fragmented_messages_fit_the_send_queue_without_waiting_on_the_send_thread():
+    """Bursts of three 256 kB messages (four 64 kB fragments each, a 1,000-track batch's size) put with
+    congestion control DROP all arrive with the send thread given no time at all to drain the queue
+    (both drop waits 0: a CPU too busy to run it). zenoh's default queue of 2 batches lost about one
+    message in 30 so (build_config's TX_QUEUE_BATCHES)."""
+    port = free_port()
+    no_wait = {f"transport/link/tx/queue/congestion_control/drop/{name}": 0
+               for name in ("wait_before_drop", "max_wait_before_drop_fragments")}
+    key, bursts, size = f"gwtest/{new_swarm()}/big", 20, 256_000
+    with Bus(ZenohSettings(listen=(loopback(port),), gossip_scouting=False)) as rx_bus, \
+            Bus(ZenohSettings(connect=(loopback(port),), gossip_scouting=False, extra=no_wait)) as tx_bus:
+        rx = rx_bus.subscribe(key)
+        assert tx_bus.wait_for_subscribers(key, TIMEOUT_S)
+        got = []
+        for burst in range(bursts):
+            for j in range(3):
+                tx_bus.publish(key, bytes([burst, j]) * (size // 2))
+            got += [item.payload[:2] for item in (rx.get(2.0) for _ in range(3)) if item is not None]
+        assert got == [bytes([b, j]) for b in range(bursts) for j in range(3)]
+
+
 def test_receiver_hands_items_across_threads_without_blocking_the_producer():
     rx: Receiver[int] = Receiver(capacity=3)
     assert rx.poll() is None and rx.get(0.01) is None
@@ -368,6 +399,7 @@ def test_config_builder_writes_the_plain_values():
     assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
     assert json.loads(cfg.get_json("scouting/gossip/enabled")) is True
     assert json.loads(cfg.get_json("transport/unicast/max_sessions")) == 12
+    assert json.loads(cfg.get_json("transport/link/tx/queue/size/data")) == TX_QUEUE_BATCHES
     # a peer given no listen endpoint listens nowhere (zenoh's default would be tcp/[::]:0, all interfaces)
     quiet = build_config(ZenohSettings(mode="peer", gossip_scouting=False))
     assert json.loads(quiet.get_json("listen/endpoints")) == []

@@ -66,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         while not stdin_closed.is_set():
             bus.wait(0.2)
             for sample in rx.drain():
+                print(f"got {len(sample.payload)} bytes on {sample.key}", file=sys.stderr, flush=True)
                 try:
                     msg = wire.decode(sample.payload)
                 except wire.WireError as err:
