@@ -32,6 +32,7 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
+DEPLOYED_SYSCTLS = Path(__file__).resolve().parents[2] / "systemd" / "60-groundwatch-tcp.conf"
 SUBNET = "10.231"  # 10.231.<k>.0/24 per UAV k; only inside the rig's namespaces
 MAX_UAVS = 16
 NFT_TABLE = "gwfaults"
@@ -43,6 +44,22 @@ _serial = itertools.count(1)
 
 class RigError(RuntimeError):
     """A command setting up or changing the rig failed (the message holds the command and its stderr)."""
+
+
+def deployed_sysctls(path: Path = DEPLOYED_SYSCTLS) -> list[tuple[str, str, bool]]:
+    """``(key, value, optional)`` of a sysctl.d(5) file: ``#`` and ``;`` comments, ``key = value``, a
+    leading ``-`` marks a key whose failure to set is ignored (a kernel without it)."""
+    out = []
+    for ln in path.read_text().splitlines():
+        ln = ln.strip()
+        if not ln or ln[0] in "#;":
+            continue
+        key, sep, value = ln.partition("=")
+        if not sep:
+            raise RigError(f"{path}: {ln!r} is not 'key = value'")
+        key = key.strip()
+        out.append((key.lstrip("-"), value.strip(), key.startswith("-")))
+    return out
 
 
 def require_tools() -> None:
@@ -152,6 +169,7 @@ class NetnsRig:
             run(["ip", "-n", self.hub, "link", "set", hub_if, "up"])
             run(["ip", "-n", ns, "link", "set", "eth0", "up"])
             run(["ip", "-n", ns, "route", "add", f"{SUBNET}.0.0/16", "via", self.hub_address(k)])
+            self._apply_sysctls(ns)
         self._nft(
             f"table inet {NFT_TABLE} {{\n"
             "  chain loss {\n  }\n  chain partition {\n  }\n"
@@ -216,6 +234,19 @@ class NetnsRig:
     def _check_uav(self, k: int) -> None:
         if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= self.n_uavs:
             raise ValueError(f"uav={k!r}: must be an integer in 1..{self.n_uavs}")
+
+    def _apply_sysctls(self, ns: str) -> None:
+        """The companion computer's deployed settings (systemd/60-groundwatch-tcp.conf) in UAV namespace
+        ``ns``; an optional key this kernel lacks is skipped, as systemd-sysctl skips it."""
+        for key, value, optional in deployed_sysctls():
+            if optional and not Path("/proc/sys", *key.split(".")).exists():
+                continue
+            run(["ip", "netns", "exec", ns, "sysctl", "-qw", f"{key}={value}"])
+
+    def sysctl(self, k: int, key: str) -> str:
+        """The value of ``key`` inside UAV ``k``'s namespace."""
+        self._check_uav(k)
+        return run(["ip", "netns", "exec", self.netns(k), "sysctl", "-n", key]).strip()
 
     def _add_netns(self, ns: str) -> None:
         run(["ip", "netns", "add", ns])

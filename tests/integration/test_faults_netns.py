@@ -12,19 +12,28 @@ bridge, Zenoh over a TCP bridge): that traffic never crosses the hub, so only th
 degraded -- the sensor and the autopilot are on board. The recorder also hears the emulator's
 detections: their newest time is the simulation's time when a fault is switched (:meth:`NsSwarm.sim_time`).
 
-The simulation runs ``SPEEDUP`` times the wall clock (4x loss, 5x delay and partition); the waits are
-on the traffic time of recorded batches, never sleeps. A wall-clock fault is ``SPEEDUP`` times longer
-in message time: the 200 ms delay is 1 s of track time at 5x (harsher than the fault named); a sped-up
-stream is that many times the real data rate, which TCP at 30 % loss carries only in part at 10x
-(measured: 0-100 % of the batches fused both, the peer's batches late) -- hence 4x for the loss.
-Marked ``long``: the three take ~85 s wall on a quiet machine, ~125 s at a load average of 18.
+The simulation runs ``SPEEDUP`` times the wall clock (real time for the loss, 5x delay and partition);
+the waits are on the traffic time of recorded batches, never sleeps. A wall-clock fault is ``SPEEDUP``
+times longer in message time: the 200 ms delay is 1 s of track time at 5x (harsher than the fault
+named). The loss runs at real time: TCP's retransmission clock is the wall's, so at 4x every 1 s
+retransmission time-out was 4 s of track time, the whole peer time-out, and the test measured that
+compression rather than the loss (2026-12-23, 4x with the deployed sysctl: 2 of 12 runs failed, one
+at 10/69 batches fused both with every batch arriving, late).
+
+Every UAV namespace has the companion computer's deployed sysctls (tests.integration.netns,
+systemd/60-groundwatch-tcp.conf: TCP's retransmission time-out capped at 1 s). Without it a few
+losses in a row stalled the link past Zenoh's 10 s lease: the session closed and its queued batches
+were lost (loss at real time: 2 of 4 runs failed, 83-106 of 118 peer batches arrived), and a cut about
+as long as the lease left the session split after the heal (eclipse-zenoh/zenoh#2806; partition: 5 of
+8 runs failed). With it, measured 2026-12-23: loss 4 of 4 passed, partition 5 of 5.
+Marked ``long``: the three take ~120 s wall on a quiet machine.
 
 Must hold (figures measured on this machine, 2026-12-13, in the report lines each test prints):
 
 - loss (30 % each way on every UAV-to-UAV packet), delay (200 ms each way): every UAV keeps its whole
   own picture (missed <= 5 %); the fused picture is still formed (``FUSED_BOTH_MIN`` of the batches hold
-  both UAVs' tracks; measured: loss 36-100 %, TCP back-off stalls; delay 80-100 %); nearly every peer
-  batch reaches the payload (>= 90 %, in time or late; measured 100 %); the fused error stays below
+  both UAVs' tracks; measured: loss 90-100 %, delay 80-100 %); nearly every peer batch reaches the
+  payload (>= 90 %, in time or late; measured 100 %); the fused error stays below
   ``FUSED_ERROR_BOUND_M`` (measured mean |dx|, |dy| 2.4-2.9 m with loss, 2.5-2.9 m with the delay,
   ~2 m clean); one global id per vehicle (below).
 - partition (UAV 3 cut off from 1 and 2 for >= 40 s of traffic time, longer than
@@ -33,8 +42,8 @@ Must hold (figures measured on this machine, 2026-12-13, in the report lines eac
   3's fused batches hold its own tracks only and still every vehicle (measured 0 missed, mean error
   3.1/2.5 m), UAVs 1 and 2 never fuse UAV 3's tracks and fuse each other in ``FUSED_ALL_MIN`` of the
   batches (measured 79-100 %); after the heal every UAV fuses all three again within ``RECOVER_S``
-  (measured 4.5-28 traffic s, 0.5-4 wall s: TCP's retransmission time-out grew during the cut, or the
-  Zenoh session's lease ran out and it reconnected) and no vehicle carries two global ids.
+  (measured 4-5 traffic s, ~1 wall s: the next retransmission, at most 1 s after the heal) and no
+  vehicle carries two global ids.
 
 One global id per vehicle, defined: from ``SETTLE_IDS_S`` after the recovery (loss, delay: from
 ``SETTLE_S``) to the end, at every time all UAVs published fused tracks, each truth vehicle is paired
@@ -77,7 +86,7 @@ from tests.integration.procs import (
 )
 from tests.integration.scoring import Score, score_batches
 
-SPEEDUP = {"loss": 4.0, "delay": 5.0, "partition": 5.0}  # sim time / wall time, by test (module doc)
+SPEEDUP = {"loss": 1.0, "delay": 5.0, "partition": 5.0}  # sim time / wall time, by test (module doc)
 VEHICLES = 8
 ZENOH_PORT = 7447  # inside each UAV namespace (its own port space)
 MAVLINK_PORT = 14550  # the payload's udpin, on the UAV namespace's loopback
@@ -87,11 +96,11 @@ SETTLE_S = 25.0  # traffic seconds before scoring (start, initiation, confirmati
 PEER_TIMEOUT_S = 4.0  # fusion.peer_timeout_s of SPEEDUP_SLACK
 FUSED_ERROR_BOUND_M = 6.0  # mean |dx|, |dy| of fused tracks (measured figures: see the report lines)
 # share of fused batches holding both UAVs' tracks. Under 30 % loss TCP stalls: a segment lost again
-# on retransmission doubles the time-out (0.2, 0.4, 0.8, 1.6, 3.2 s wall), the peer's batches then
-# arrive in a burst, too late to count, and the UAV fuses its own tracks for a while (4x: up to ~16 s
-# of track time). Measured 36-100 % of batches fused both (nearly every batch arrives in the end);
-# with the delay 80-100 % (2 s of track time late, a loaded machine's lag on top, against a 4 s time-out).
-FUSED_BOTH_MIN = {"loss": 0.25, "delay": 0.6}
+# on retransmission doubles the time-out (0.2, 0.4, 0.8, then 1 s, the deployed ceiling), the peer's
+# batches then arrive in a burst, some too late to count. Measured at real time 90-100 % of the batches
+# fused both; with the delay 80-100 % (2 s of track time late, a loaded machine's lag on top, against
+# a 4 s time-out).
+FUSED_BOTH_MIN = {"loss": 0.6, "delay": 0.6}
 # share of fused batches holding every UAV still connected (partition test: 1 and 2 while 3 is cut off,
 # all three after the heal). Measured 100 % on a quiet machine, 79-100 % at a load average of 18 on two
 # cores (a starved payload's peer batches come later than the time-out).

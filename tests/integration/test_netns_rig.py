@@ -5,7 +5,9 @@
   client closes the upstream side; the relay stops at close().
 - NetnsRig: UAV namespaces reach each other through the hub; 30 % loss drops about 30 % of the
   datagrams (binomial bounds), a partition drops all of them between the groups and none inside one,
-  heal restores delivery; every namespace is gone after the context, also after a failure inside it.
+  heal restores delivery; every namespace is gone after the context, also after a failure inside it;
+  each UAV namespace has the companion computer's deployed sysctls (systemd/60-groundwatch-tcp.conf),
+  the root namespace keeps its own.
 """
 
 from __future__ import annotations
@@ -15,11 +17,19 @@ import socket
 import subprocess
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
 from tests.integration.delay_relay import NsAddr, TcpRelay, UdpBridge
-from tests.integration.netns import NetnsRig, require_tools, socket_in_netns
+from tests.integration.netns import (
+    DEPLOYED_SYSCTLS,
+    NetnsRig,
+    RigError,
+    deployed_sysctls,
+    require_tools,
+    socket_in_netns,
+)
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -98,11 +108,24 @@ def _delivered(rig: NetnsRig, src: int, dst: int, n: int) -> int:
             return got
 
 
+def test_deployed_sysctls_read_as_systemd_sysctl_reads_them(tmp_path):
+    assert ("net.ipv4.tcp_rto_max_ms", "1000", True) in deployed_sysctls(DEPLOYED_SYSCTLS)
+    f = tmp_path / "x.conf"
+    f.write_text("# comment\n; also\n\nnet.core.somaxconn=64\n-net.ipv4.tcp_x = 2\n")
+    assert deployed_sysctls(f) == [("net.core.somaxconn", "64", False), ("net.ipv4.tcp_x", "2", True)]
+    f.write_text("net.core.somaxconn\n")
+    with pytest.raises(RigError, match="not 'key = value'"):
+        deployed_sysctls(f)
+
+
 @pytest.mark.long
 def test_rig_loss_partition_heal_and_cleanup():
     require_tools()
+    root_rto_max = Path("/proc/sys/net/ipv4/tcp_rto_max_ms").read_text().strip()
     with NetnsRig(3) as rig:
         names = [rig.hub, *rig.uavs]
+        assert [rig.sysctl(k, "net.ipv4.tcp_rto_max_ms") for k in (1, 2, 3)] == ["1000"] * 3
+        assert Path("/proc/sys/net/ipv4/tcp_rto_max_ms").read_text().strip() == root_rto_max
         assert _delivered(rig, 1, 2, 500) == 500
         rig.set_loss(30)
         got = _delivered(rig, 1, 2, 2000)
