@@ -58,6 +58,7 @@ import math
 import os
 import re
 import shutil
+import signal
 import sys
 import tempfile
 import threading
@@ -566,6 +567,11 @@ def _apply_quick(args: argparse.Namespace, argv: list[str]) -> None:
             setattr(args, k, v)
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    """SIGTERM as Ctrl-C: the run unwinds through its ``finally`` (children stopped by PID)."""
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
@@ -580,12 +586,17 @@ def main(argv: list[str] | None = None) -> int:
                   "(warm-up must end before the run)", file=sys.stderr)
             return 2
     work = Path(tempfile.mkdtemp(prefix="groundwatch-load-"))
+    old_term = signal.signal(signal.SIGTERM, _interrupt)  # unwind: run()'s finally stops every child
     try:
         r = run(args, work)
     except ChildError as exc:
         print(f"bench.load: a component failed: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print("bench.load: interrupted; every component stopped", file=sys.stderr)
+        return 130
     finally:
+        signal.signal(signal.SIGTERM, old_term)
         shutil.rmtree(work, ignore_errors=True)
     _table(r)
     print(json.dumps(r))

@@ -5,6 +5,9 @@ is asserted: that is the benchmark's business)."""
 from __future__ import annotations
 
 import json
+import os
+import re
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -51,3 +54,39 @@ def test_quick_run_reports_the_contract_keys_with_sane_values():
         assert 0.0 < r["p99_latency_ms"] < 120_000.0
     else:
         assert r["p99_latency_ms"] is None
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` still runs one of this project's commands (a reused pid would not)."""
+    try:
+        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(") ", 1)[1][0]
+    except (FileNotFoundError, ProcessLookupError, IndexError):
+        return False
+    return b"groundwatch" in cmdline and state != "Z"
+
+
+def test_sigterm_stops_every_component_it_started():
+    proc = subprocess.Popen([sys.executable, "-m", "bench.load", "--quick"], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    pids: list[int] = []
+    try:
+        for line in proc.stderr:  # progress lines: "load: NAME ready (pid N)", the emulator last
+            if m := re.search(r"load: (\S+) ready \(pid (\d+)\)", line):
+                pids.append(int(m.group(2)))
+                if m.group(1) == "sitl":
+                    break
+        assert len(pids) == 6, pids  # console, three payloads, ground link, emulator
+        assert all(_alive(p) for p in pids)
+        proc.send_signal(signal.SIGTERM)
+        rest = proc.stderr.read()
+        assert proc.wait(timeout=60) == 130, rest[-2000:]
+        assert "interrupted; every component stopped" in rest
+        assert [p for p in pids if _alive(p)] == []
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for p in pids:
+            if _alive(p):
+                os.kill(p, signal.SIGKILL)
