@@ -55,7 +55,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from groundlink.behaviours import LEVELS, Kinematics, Library, Raised, load_library
-from groundlink.behaviours.evaluate import evidence_value, window_condition
+from groundlink.behaviours.evaluate import evidence_labels, evidence_value, window_condition
 from groundlink.behaviours.features import sample_intervals_s, window_values
 from groundlink.maths.matching import collapse_runs, is_subsequence, mode_string
 from groundlink.maths.modes import classify_many, decision_lag_samples
@@ -381,17 +381,26 @@ def _position_update(xp, Pp, z, R, pos) -> tuple[np.ndarray, np.ndarray]:
 # ---------------------------------------------------------------------------- path (b): fused tracks
 
 
+@functools.lru_cache(maxsize=64)
+def _singer_fq(dt: float, alpha: float, sigma_m: float) -> tuple[np.ndarray, np.ndarray]:
+    F, Q = singer_transition(dt, alpha), singer_process_noise(dt, alpha, sigma_m)
+    F.setflags(write=False)
+    Q.setflags(write=False)
+    return F, Q
+
+
 def _transitions(t_s: np.ndarray, alpha: float, sigma_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """F[k], Q[k] (K, 6, 6) from step k-1 to k (F[0] = I, Q[0] = 0, unused), one per distinct interval."""
-    K = t_s.shape[0]
-    F = np.empty((K, 6, 6))
-    Q = np.empty((K, 6, 6))
-    F[0], Q[0] = np.eye(6), 0.0
-    dt = np.round(np.diff(t_s), 6)
+    """F[..., k], Q[..., k] (..., K, 6, 6) from step k-1 to k (F[..., 0] = I, Q[..., 0] = 0, unused) for
+    times t_s (..., K): one track (K,) or n tracks of one length (n, K); one (cached) F, Q per distinct
+    interval, rounded to 1e-6 s."""
+    F = np.empty(t_s.shape + (6, 6))
+    Q = np.empty(t_s.shape + (6, 6))
+    F[..., 0, :, :], Q[..., 0, :, :] = np.eye(6), 0.0
+    dt = np.round(np.diff(t_s, axis=-1), 6)
+    F1, Q1 = F[..., 1:, :, :], Q[..., 1:, :, :]
     for d in np.unique(dt):
-        sel = np.flatnonzero(dt == d) + 1
-        F[sel] = singer_transition(float(d), alpha)
-        Q[sel] = singer_process_noise(float(d), alpha, sigma_m)
+        sel = dt == d
+        F1[sel], Q1[sel] = _singer_fq(float(d), float(alpha), float(sigma_m))
     return F, Q
 
 
@@ -787,29 +796,6 @@ def _decide(tracks: Sequence[LiveTrack], out: list, errors: dict[int, ValueError
         out[i] = res
 
 
-@functools.lru_cache(maxsize=64)
-def _singer_fq(dt: float, alpha: float, sigma_m: float) -> tuple[np.ndarray, np.ndarray]:
-    F, Q = singer_transition(dt, alpha), singer_process_noise(dt, alpha, sigma_m)
-    F.setflags(write=False)
-    Q.setflags(write=False)
-    return F, Q
-
-
-def _live_transitions(t_s: np.ndarray, alpha: float, sigma_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_transitions` (the same rounding of the intervals, the same F and Q), with F, Q cached, of
-    n tracks of one length: t_s (n, K) -> F, Q (n, K, 6, 6)."""
-    n, K = t_s.shape
-    F = np.empty((n, K, 6, 6))
-    Q = np.empty((n, K, 6, 6))
-    F[:, 0], Q[:, 0] = np.eye(6), 0.0
-    dt = np.round(np.diff(t_s, axis=1), 6)
-    F1, Q1 = F[:, 1:], Q[:, 1:]
-    for d in np.unique(dt):
-        sel = dt == d
-        F1[sel], Q1[sel] = _singer_fq(float(d), float(alpha), float(sigma_m))
-    return F, Q
-
-
 def _smooth_final(trs: list[LiveTrack], config: LiveConfig, final: bool) -> list[LiveTrack]:
     """Move the raw estimates whose fixed-lag estimate is final into the kept smoothed samples, tracks
     with as many raw estimates smoothed together (fixed_lag_smooth over (n, r, 6))."""
@@ -825,7 +811,7 @@ def _smooth_final(trs: list[LiveTrack], config: LiveConfig, final: bool) -> list
             continue
         group = [trs[i] for i in idx]
         t = np.stack([tr.raw_t_s for tr in group])
-        F, Q = _live_transitions(t, config.alpha, config.sigma_m)
+        F, Q = _transitions(t, config.alpha, config.sigma_m)
         x_f = np.stack([tr.raw_x_f for tr in group])
         P_f = np.stack([tr.raw_cov for tr in group])
         xs, Ps = fixed_lag_smooth(x_f, P_f, F, Q, S)  # = smooth_estimates(..., lag=S) of each track
@@ -995,12 +981,7 @@ def _rules_raised(jobs: list[_Job], config: LiveConfig, final: bool) -> list[lis
                         v[q], ok[i] = window_condition(lib, rule, cond, win)
             holds[sel] = ok
             values[c] = v
-        labels: list[str] = []
-        for cond in rule.when:
-            label = cond.label
-            while label in labels:
-                label += "'"
-            labels.append(label)
+        labels = evidence_labels(rule)
         for q in np.flatnonzero(holds).tolist():
             j, k = int(qj[q]), int(qk[q])
             ev = {lb: evidence_value(values[c][q]) for c, lb in enumerate(labels)}

@@ -63,14 +63,23 @@ def rule_masks(
     K = len(text)
     holds = np.ones(K, dtype=bool)
     values: dict[str, np.ndarray] = {}
-    for cond in rule.when:
+    for cond, label in zip(rule.when, evidence_labels(rule), strict=True):
         ok, val = _condition(library, rule, cond, text, kinematics)
         holds &= ok
-        label = cond.label
-        while label in values:
-            label += "'"
         values[label] = val
     return holds, values
+
+
+def evidence_labels(rule: Rule) -> list[str]:
+    """The evidence key of each of ``rule``'s conditions: its label, primed (') until unique in the rule
+    (two conditions on one pattern, say a count's min and another's max)."""
+    labels: list[str] = []
+    for cond in rule.when:
+        label = cond.label
+        while label in labels:
+            label += "'"
+        labels.append(label)
+    return labels
 
 
 def _bounds(value: np.ndarray, cond: Condition) -> np.ndarray:
