@@ -165,7 +165,8 @@ def check_refusal(err: ConfigError, touched: set[str]) -> None:
     """A refusal names a field of a section that was mutated, in one line."""
     text = str(err)
     assert text and "\n" not in text, text
-    assert err.field.split(".", 1)[0].split("[", 1)[0] in touched, (err.field, touched, text)
+    section = err.field if err.field in touched else err.field.split(".", 1)[0].split("[", 1)[0]
+    assert section in touched, (err.field, touched, text)  # a section may be named "." itself
     assert err.reason
 
 
