@@ -161,6 +161,7 @@ class GroundLinkApp:
         self.alerter: Alerter | None = None
         self._stop = threading.Event()
         self._logged: dict[str, float] = {}
+        self._backlog_dropped = 0  # the backlog drops already told (_watch_backlog)
         self._pace = ServicePace(self.notifier, self.wall, self.config.process.status_interval_s,
                                  self.log)
         self._behind: list[float] = []
@@ -199,7 +200,8 @@ class GroundLinkApp:
             self.bus = Bus(cfg.zenoh.settings(self.swarm)).open()
             if self.bus.settings.is_plain:
                 self.log.warning(PLAIN_WARNING)
-            self.rx = FusedTracksIn(self.bus, self.swarm, RX_CAPACITY)
+            self.rx = FusedTracksIn(self.bus, self.swarm, RX_CAPACITY,
+                                    max_bytes=cfg.tracks.max_backlog_mb * 2**20)
             if cfg.alerts.zenoh:
                 senders.append(ZenohAlerts(self.bus, self.swarm))
         self.alerter = Alerter(self.record, senders, RepeatFilter(cfg.alerts.repeat_interval_s))
@@ -259,7 +261,18 @@ class GroundLinkApp:
                 break
             self.on_sample(samples[0].key, samples[0].payload)
             n += 1
+        self._watch_backlog()
         return n
+
+    def _watch_backlog(self) -> None:
+        """Say (at most once per status interval) that fused batches were dropped from a full backlog."""
+        dropped = self.rx.dropped
+        if dropped > self._backlog_dropped:
+            self._warn_once_per(
+                "backlog", "behind: %d fused batch(es) dropped from the backlog so far, oldest first "
+                "(over tracks.max_backlog_mb=%d or %d batches); %d queued", dropped,
+                self.config.tracks.max_backlog_mb, RX_CAPACITY, len(self.rx.rx))
+            self._backlog_dropped = dropped
 
     # ------------------------------------------------------------------------------- input
 

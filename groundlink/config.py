@@ -250,14 +250,18 @@ class AlertsSection:
 class TracksSection:
     """``[tracks]``: ``timeout_s`` of message time without an estimate after which a track is closed
     (recognition flushed, its record closed, then forgotten); ``max_tracks`` held at once (more are
-    refused and counted)."""
+    refused and counted); ``max_backlog_mb``: fused batches received and not yet processed, at most
+    this many MB (a ground link that falls behind drops the oldest, counted in ``zenoh_dropped``, and
+    says so, instead of growing until it is killed)."""
 
     timeout_s: float = 10.0
     max_tracks: int = 5000
+    max_backlog_mb: int = 256
 
     def __post_init__(self) -> None:
         _set_number(self, "tracks", "timeout_s", 0.0, 86400.0, lo_open=True)
         _set_number(self, "tracks", "max_tracks", 1, 1_000_000, integer=True)
+        _set_number(self, "tracks", "max_backlog_mb", 1, 65536, integer=True)
 
 
 @dataclass(frozen=True)

@@ -93,19 +93,26 @@ def decode_fused(key: str, payload: bytes, swarm: str) -> wire.TrackBatch:
 
 
 class FusedTracksIn:
-    """The subscription to the fused tracks of ``swarm`` on an open ``bus`` (``capacity`` samples queued;
-    beyond, the oldest are dropped and counted in ``bus.stats()``), and the watch on the alerts key
+    """The subscription to the fused tracks of ``swarm`` on an open ``bus`` (``capacity`` samples and
+    ``max_bytes`` of payload queued; beyond, the oldest are dropped and counted in ``bus.stats()`` and
+    :attr:`dropped`), and the watch on the alerts key
     (module doc) reporting to ``security`` (default the bus's reporter). ``rogue_alerts`` counts the
     alerts of other sessions refused."""
 
-    def __init__(self, bus: Bus, swarm: str, capacity: int = 8192, security: SecurityReporter | None = None):
+    def __init__(self, bus: Bus, swarm: str, capacity: int = 8192, security: SecurityReporter | None = None,
+                 max_bytes: int | None = None):
         self.swarm = swarm
         self.key_expr = keys.all_tracks_expr(swarm, "fused")
-        self.rx = bus.subscribe(self.key_expr, capacity=capacity)
+        self.rx = bus.subscribe(self.key_expr, capacity=capacity, max_bytes=max_bytes)
         self.security = security if security is not None else bus.security
         self.alerts_key = keys.alerts_key(swarm)
         self.rx_alerts = bus.subscribe(self.alerts_key, capacity=64, remote_only=True)
         self.rogue_alerts = 0
+
+    @property
+    def dropped(self) -> int:
+        """Fused batches dropped from the backlog (over ``capacity`` or ``max_bytes``)."""
+        return self.rx.dropped
 
     def drain(self, max_items: int | None = None) -> list[Received]:
         """The queued samples, oldest first (at most ``max_items``); refuses and reports rogue alerts."""

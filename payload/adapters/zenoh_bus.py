@@ -77,7 +77,7 @@ _EXTRA_KEY_RE = re.compile(r"[a-z_]+(/[a-z_0-9]+)*")
 _RESERVED_EXTRA = ("mode", "listen", "connect", "scouting")
 TX_QUEUE_BATCHES = 16
 """Batches (of ``transport/link/tx/batch_size``, 64 kB) each priority's send queue holds: zenoh's
-limit, against its default of 2. A 1,000-track batch is ~256 kB (four fragments); with 2 slots
+limit, against its default of 2. A 1,000-track batch is ~256 kB (four to five batches); with 2 slots
 each put waits on the send thread for every further fragment, at most
 ``congestion_control/drop/max_wait_before_drop_fragments`` (50 ms), and a loaded 2-core machine
 missed that: whole batches were dropped, on an idle loopback link. 16 slots take ~1 MB in flight per
@@ -282,10 +282,12 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
 class Receiver(Generic[T]):
     """Bounded, thread-safe hand-off from zenoh's callback threads to the process loop.
 
-    ``capacity`` items at most; when full, ``drop="oldest"`` evicts the oldest item (keep the
-    freshest data: the default) and ``drop="newest"`` refuses the incoming one; either way
-    ``dropped`` counts it. ``received`` counts every item offered. The loop side never blocks
-    unless asked to (:meth:`wait`).
+    ``capacity`` items at most, and with ``max_bytes`` at most that many bytes by ``size_of`` (a
+    process that falls behind holds a bounded backlog, not its memory's worth); when full,
+    ``drop="oldest"`` evicts the oldest items (keep the freshest data: the default) and
+    ``drop="newest"`` refuses the incoming one; either way ``dropped`` counts each. An item larger
+    than ``max_bytes`` on its own is kept alone. ``received`` counts every item offered. The loop side
+    never blocks unless asked to (:meth:`wait`).
     """
 
     def __init__(
@@ -293,13 +295,23 @@ class Receiver(Generic[T]):
         capacity: int = DEFAULT_CAPACITY,
         drop: DropPolicy = "oldest",
         wakeup: threading.Event | None = None,
+        *,
+        max_bytes: int | None = None,
+        size_of: Callable[[T], int] | None = None,
     ):
         if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
             raise ValueError(f"capacity={capacity!r}: must be an integer >= 1")
         if drop not in ("oldest", "newest"):
             raise ValueError(f"drop={drop!r}: must be 'oldest' or 'newest'")
+        if max_bytes is not None and (isinstance(max_bytes, bool) or not isinstance(max_bytes, int)
+                                      or max_bytes < 1 or size_of is None):
+            raise ValueError(f"max_bytes={max_bytes!r}: must be an integer >= 1, with size_of")
         self.capacity = capacity
         self.drop = drop
+        self.max_bytes = max_bytes
+        self._size_of = size_of
+        self._sizes: deque[int] = deque()
+        self.queued_bytes = 0
         self._items: deque[T] = deque()
         self._cond = threading.Condition(threading.Lock())
         self._wakeup = wakeup
@@ -311,18 +323,32 @@ class Receiver(Generic[T]):
 
     def push(self, item: T) -> None:
         """Offer one item (called from zenoh's thread; never blocks beyond a short lock)."""
+        size = self._size_of(item) if self.max_bytes is not None else 0
         with self._cond:
             self.received += 1
-            if len(self._items) >= self.capacity:
+            if self.drop == "newest" and self._full(size):
                 self.dropped += 1
-                if self.drop == "oldest":
-                    self._items.popleft()
-                    self._items.append(item)
             else:
+                while self._items and self._full(size):
+                    self._pop()
+                    self.dropped += 1
                 self._items.append(item)
+                self._sizes.append(size)
+                self.queued_bytes += size
             self._cond.notify()
         if self._wakeup is not None:  # also on a drop: the loop is behind and should run
             self._wakeup.set()
+
+    def _full(self, size: int) -> bool:
+        """No room for one more item of ``size`` bytes (under the lock)."""
+        if len(self._items) >= self.capacity:
+            return True
+        return self.max_bytes is not None and self.queued_bytes + size > self.max_bytes and bool(self._items)
+
+    def _pop(self) -> T:
+        """The oldest item, its bytes off the count (under the lock; the queue not empty)."""
+        self.queued_bytes -= self._sizes.popleft()
+        return self._items.popleft()
 
     def refuse(self) -> None:
         """Count an item refused before queueing (called from zenoh's thread)."""
@@ -332,7 +358,7 @@ class Receiver(Generic[T]):
     def poll(self) -> T | None:
         """The oldest queued item, or None at once when empty."""
         with self._cond:
-            item = self._items.popleft() if self._items else None
+            item = self._pop() if self._items else None
         if item is not None and self.inspect is not None:
             self.inspect(item)
         return item
@@ -343,8 +369,10 @@ class Receiver(Generic[T]):
             if max_items is None or max_items >= len(self._items):
                 out = list(self._items)
                 self._items.clear()
+                self._sizes.clear()
+                self.queued_bytes = 0
             else:
-                out = [self._items.popleft() for _ in range(max_items)]
+                out = [self._pop() for _ in range(max_items)]
         if self.inspect is not None:
             for item in out:
                 self.inspect(item)
@@ -368,6 +396,10 @@ class Receiver(Generic[T]):
         undeclare, self._undeclare = self._undeclare, None
         if undeclare is not None:
             undeclare()
+
+
+def _payload_size(item: Received) -> int:
+    return len(item.payload)
 
 
 class AliveToken:
@@ -554,14 +586,17 @@ class Bus:
         capacity: int = DEFAULT_CAPACITY,
         drop: DropPolicy = "oldest",
         remote_only: bool = False,
+        max_bytes: int | None = None,
     ) -> Receiver[Received]:
         """A :class:`Receiver` of :class:`Received` samples on ``key_expr`` (wildcards allowed).
 
         Payloads larger than ``max_payload_bytes`` are refused in the callback (``refused``
         counter) before being copied; DELETE samples are ignored. ``remote_only``: samples of other
-        sessions only. Samples are inspected for identity as they are taken (module doc).
+        sessions only. ``max_bytes``: the queued payloads' bytes at most (:class:`Receiver`). Samples
+        are inspected for identity as they are taken (module doc).
         """
-        rx: Receiver[Received] = Receiver(capacity, drop, self.wakeup)
+        rx: Receiver[Received] = Receiver(capacity, drop, self.wakeup, max_bytes=max_bytes,
+                                          size_of=_payload_size)
         security = self.security
 
         def inspect(item: Received) -> None:

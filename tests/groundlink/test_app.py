@@ -6,6 +6,7 @@ The weaving feed is the clean one of tests.integration.fused_feed; ordinary vehi
 
 from __future__ import annotations
 
+import logging
 import socket
 import threading
 import time
@@ -18,11 +19,12 @@ import pytest
 from pymavlink import mavutil
 
 from groundlink.alerts import RaisedBehaviour, StatusTextAssembler
-from groundlink.app import GroundLinkApp
+from groundlink.app import RX_CAPACITY, GroundLinkApp
 from groundlink.config import parse_config
 from groundlink.record import Record
 from payload import keys, wire
 from payload.adapters.sd_notify import Notifier
+from payload.adapters.zenoh_bus import Received
 from payload.wire.header import HEADER_SIZE
 from payload.wire.tracks import TRACK_DTYPE
 from sitl.clock import SimClock
@@ -306,6 +308,35 @@ def test_run_loop_notifies_ready_watchdog_status_and_stopping(tmp_path):
         got += sock.recv(4096).decode().splitlines()
     sock.close()
     assert codes == [0] and got.index("READY=1") < got.index("STOPPING=1")
+
+
+def test_a_full_backlog_drops_the_oldest_batches_and_says_so(tmp_path, caplog):
+    """tracks.max_backlog_mb bounds the fused batches queued unprocessed: beyond it the oldest go, the
+    status line counts them (zenoh_dropped) and one warning says so; the newest are processed."""
+    gcs = Gcs()
+    cfg = make_config(tmp_path / "r.db", gcs.port, zenoh={"mode": "peer", "multicast_scouting": False},
+                      tracks={"max_backlog_mb": 1})
+    app = GroundLinkApp(cfg)
+    try:
+        app.start()
+        batches = [wire.encode(one_batch(t=1.0 + 0.5 * k, ids=range(1000))) for k in range(8)]
+        size = len(batches[0])
+        assert 2**20 // 5 < size < 2**20 // 4  # four fit in 1 MB, not five
+        for payload in batches:  # as zenoh's callback would queue them, faster than they are processed
+            app.rx.rx.push(Received(fused_key(1), payload, 0.0))
+        assert len(app.rx.rx) == 4 and app.rx.dropped == 4
+        with caplog.at_level(logging.WARNING, logger=app.log.name):
+            while app.step():
+                pass
+        assert app.counters.batches == 4 and app.t_latest_s == 1.0 + 0.5 * 7
+        assert [r.getMessage() for r in caplog.records if "backlog" in r.getMessage()] == [
+            "behind: 4 fused batch(es) dropped from the backlog so far, oldest first "
+            f"(over tracks.max_backlog_mb=1 or {RX_CAPACITY} batches); 0 queued"]
+        assert "zenoh_dropped=4" in app.status_line()
+    finally:
+        app.request_stop()
+        app.shutdown()
+        gcs.close()
 
 
 def test_late_batch_refused_and_a_restarted_message_clock_starts_the_picture_again(small):

@@ -70,6 +70,8 @@ def _with(section: str, **fields):
         (_with("tracks", timeout_s=0), "tracks.timeout_s", "must be > 0.0"),
         (_with("tracks", timeout_s="10"), "tracks.timeout_s", "must be a number"),
         (_with("tracks", timout_s=3.0), "tracks.timout_s", "unknown field"),
+        (_with("tracks", max_backlog_mb=0), "tracks.max_backlog_mb", ">= 1"),
+        (_with("tracks", max_backlog_mb=2.5), "tracks.max_backlog_mb", "integer"),
         (_with("alerts", repeat_interval_s=float("nan")), "alerts.repeat_interval_s", "finite"),
         (_with("recognition", every_samples=0), "recognition.every_samples", "must be >= 1"),
         (_with("recognition", profile="nonesuch"), "recognition.profile", "no such profile"),

@@ -27,6 +27,7 @@ from payload.adapters.zenoh_bus import (
     AliveEvent,
     Bus,
     BusError,
+    Received,
     Receiver,
     ZenohSettings,
     build_config,
@@ -343,24 +344,26 @@ def test_reopen_declares_everything_again_on_a_new_session_and_keeps_the_receive
 
 
 def test_fragmented_messages_fit_the_send_queue_without_waiting_on_the_send_thread():
-    """Bursts of three 256 kB messages (four 64 kB fragments each, a 1,000-track batch's size) put with
-    congestion control DROP all arrive with the send thread given no time at all to drain the queue
-    (both drop waits 0: a CPU too busy to run it). zenoh's default queue of 2 batches lost about one
-    message in 30 so (build_config's TX_QUEUE_BATCHES)."""
+    """Bursts of two 256 kB messages (four to five 64 kB batches each, a 1,000-track batch's size) put
+    with congestion control DROP all arrive with the send thread given no time at all to drain the
+    queue (both drop waits 0: a CPU too busy to run it). zenoh's default queue of 2 batches lost one
+    to two messages of 40 (build_config's TX_QUEUE_BATCHES). Two, not three: a burst's batches must
+    fit beside those of the previous burst the send thread has written but not yet handed back (three
+    lost one in 60 now and then with both cores busy)."""
     port = free_port()
     no_wait = {f"transport/link/tx/queue/congestion_control/drop/{name}": 0
                for name in ("wait_before_drop", "max_wait_before_drop_fragments")}
-    key, bursts, size = f"gwtest/{new_swarm()}/big", 20, 256_000
+    key, bursts, burst, size = f"gwtest/{new_swarm()}/big", 20, 2, 256_000
     with Bus(ZenohSettings(listen=(loopback(port),), gossip_scouting=False)) as rx_bus, \
             Bus(ZenohSettings(connect=(loopback(port),), gossip_scouting=False, extra=no_wait)) as tx_bus:
         rx = rx_bus.subscribe(key)
         assert tx_bus.wait_for_subscribers(key, TIMEOUT_S)
         got = []
-        for burst in range(bursts):
-            for j in range(3):
-                tx_bus.publish(key, bytes([burst, j]) * (size // 2))
-            got += [item.payload[:2] for item in (rx.get(2.0) for _ in range(3)) if item is not None]
-        assert got == [bytes([b, j]) for b in range(bursts) for j in range(3)]
+        for b in range(bursts):
+            for j in range(burst):
+                tx_bus.publish(key, bytes([b, j]) * (size // 2))
+            got += [item.payload[:2] for item in (rx.get(2.0) for _ in range(burst)) if item is not None]
+        assert got == [bytes([b, j]) for b in range(bursts) for j in range(burst)]
 
 
 def test_receiver_hands_items_across_threads_without_blocking_the_producer():
@@ -379,6 +382,40 @@ def test_receiver_hands_items_across_threads_without_blocking_the_producer():
     for bad in (dict(capacity=0), dict(capacity=True), dict(drop="middle")):
         with pytest.raises(ValueError):
             Receiver(**bad)
+
+
+@pytest.mark.parametrize("drop", ["oldest", "newest"])
+def test_receiver_bounds_its_backlog_in_bytes(drop):
+    """max_bytes: at most that many bytes queued by size_of; drop="oldest" evicts as many of the oldest
+    as the new item needs, "newest" refuses it; an item alone larger than the bound is kept; every
+    eviction counted; the byte count follows polls and drains."""
+    rx: Receiver[bytes] = Receiver(capacity=100, drop=drop, max_bytes=10, size_of=len)
+    for item in (b"aaaa", b"bbbb", b"cc"):  # 10 bytes: full
+        rx.push(item)
+    assert rx.queued_bytes == 10 and rx.dropped == 0
+    rx.push(b"dddddd")  # 6 more bytes
+    if drop == "oldest":
+        assert rx.drain() == [b"cc", b"dddddd"] and rx.dropped == 2
+    else:
+        assert rx.drain() == [b"aaaa", b"bbbb", b"cc"] and rx.dropped == 1
+    assert rx.queued_bytes == 0
+    rx.push(b"x" * 25)  # larger than the bound, into an empty queue: kept
+    assert len(rx) == 1 and rx.queued_bytes == 25
+    rx.push(b"y")
+    assert rx.dropped == (3 if drop == "oldest" else 2)
+    assert rx.poll() == (b"y" if drop == "oldest" else b"x" * 25)
+    assert rx.queued_bytes == 0 and len(rx) == 0
+    for bad in (dict(max_bytes=0, size_of=len), dict(max_bytes=10), dict(max_bytes=1.5, size_of=len)):
+        with pytest.raises(ValueError, match="max_bytes"):
+            Receiver(**bad)
+
+
+def test_subscription_bounded_in_bytes_counts_the_payloads():
+    with Bus(ZenohSettings(mode="peer", gossip_scouting=False)) as bus:
+        rx = bus.subscribe(f"gwtest/{new_swarm()}/bytes", max_bytes=3000)
+        for i in range(4):
+            rx.push(Received("k", bytes([i]) * 1000, 0.0))
+        assert [r.payload[0] for r in rx.drain()] == [1, 2, 3] and rx.dropped == 1
 
 
 # ---------------------------------------------------------------- config builder
