@@ -252,11 +252,14 @@ class TracksSection:
     (recognition flushed, its record closed, then forgotten); ``max_tracks`` held at once (more are
     refused and counted); ``max_backlog_mb``: fused batches received and not yet processed, at most
     this many MB (a ground link that falls behind drops the oldest, counted in ``zenoh_dropped``, and
-    says so, instead of growing until it is killed)."""
+    says so, instead of growing until it is killed). The last line of defence, not a way to keep up:
+    the gap it leaves closes every open track (``timeout_s``), which then opens again and raises its
+    behaviours again (bench.load with 256 MB: tracks opened 16,531 against 8,369 without the bound,
+    alerts 11,532 against 7,216); 1 GB holds ~10 minutes of three UAVs' 1,000-track pictures."""
 
     timeout_s: float = 10.0
     max_tracks: int = 5000
-    max_backlog_mb: int = 256
+    max_backlog_mb: int = 1024
 
     def __post_init__(self) -> None:
         _set_number(self, "tracks", "timeout_s", 0.0, 86400.0, lo_open=True)

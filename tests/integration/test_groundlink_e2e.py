@@ -25,7 +25,6 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from groundlink.alerts import StatusTextAssembler
 from groundlink.record import Record
 from payload import keys, wire
 from payload.adapters.zenoh_bus import Bus, ZenohSettings
@@ -33,6 +32,7 @@ from sitl.clock import SimClock
 from sitl.flight import OrbitFlight
 from sitl.vehicle import Vehicle, VehicleConfig
 from tests.integration import fused_feed as feed
+from tests.integration.gcs_listener import GcsListener
 from tests.integration.procs import VENV_BIN, ProcGroup, free_tcp_port, free_udp_base, loopback
 
 M = mavutil.mavlink
@@ -41,53 +41,6 @@ WAIT_S = 30.0
 PACE_S = 0.02  # wall seconds between published steps (25x the message clock)
 W1, W2 = feed.track_id(1, 11), feed.track_id(2, 12)
 ORDINARY = [feed.track_id(1, 200 + i) for i in range(2)]
-
-
-class GcsListener:
-    """A pymavlink GCS on udpin:127.0.0.1:<free port>; a thread reassembles every STATUSTEXT."""
-
-    def __init__(self):
-        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
-        self.port = self.conn.port.getsockname()[1]
-        self.asm = StatusTextAssembler(1.0)
-        self.texts: list = []
-        self._cond = threading.Condition()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="gcs", daemon=True)
-        self._thread.start()
-
-    def _run(self):
-        while not self._stop.is_set():
-            m = self.conn.recv_match(type="STATUSTEXT", blocking=True, timeout=0.1)
-            if m is None:
-                continue
-            got = self.asm.add(m.get_srcSystem(), m.get_srcComponent(), m.severity, m.text, m.id, m.chunk_seq,
-                               time.monotonic())
-            with self._cond:
-                self.texts += got
-                self._cond.notify_all()
-
-    def wait_for(self, pred, timeout_s=WAIT_S):
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while True:
-                hit = [t for t in self.texts if pred(t)]
-                if hit:
-                    return hit[0]
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    got = [t.text for t in self.texts]
-                    raise AssertionError(f"GCS: no such STATUSTEXT in {timeout_s} s; got {got}")
-                self._cond.wait(left)
-
-    def snapshot(self):
-        with self._cond:
-            return list(self.texts)
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(2.0)
-        self.conn.close()
 
 
 class Publisher:

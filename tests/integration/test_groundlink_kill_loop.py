@@ -41,13 +41,12 @@ import groundlink._mavlink2  # noqa: F401  -- MAVLink 2 before pymavlink
 # isort: split
 import numpy as np
 import pytest
-from pymavlink import mavutil
 
-from groundlink.alerts import StatusTextAssembler
 from groundlink.record import Record
 from payload import keys, wire
 from payload.adapters.zenoh_bus import Bus, ZenohSettings
 from tests.integration import fused_feed as feed
+from tests.integration.gcs_listener import GcsListener
 from tests.integration.procs import VENV_BIN, ProcGroup, free_tcp_port, loopback
 
 SWARM = "glkill"
@@ -60,38 +59,9 @@ WAIT_S = 30.0
 pytestmark = pytest.mark.timeout(400)
 
 
-class GcsListener:
-    """A pymavlink GCS on udpin:127.0.0.1:<free port>; a thread reassembles every STATUSTEXT."""
 
-    def __init__(self) -> None:
-        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
-        self.port = self.conn.port.getsockname()[1]
-        self.asm = StatusTextAssembler(1.0)
-        self.texts: list[str] = []
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="gcs", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            m = self.conn.recv_match(type="STATUSTEXT", blocking=True, timeout=0.1)
-            if m is None:
-                continue
-            got = self.asm.add(m.get_srcSystem(), m.get_srcComponent(), m.severity, m.text, m.id, m.chunk_seq,
-                               time.monotonic())
-            with self._lock:
-                self.texts += [t.text for t in got]
-
-    def snapshot(self) -> list[str]:
-        with self._lock:
-            return list(self.texts)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2.0)
-        self.conn.close()
-
+def heard_texts(gcs: GcsListener) -> list[str]:
+    return [t.text for t in gcs.snapshot()]
 
 class Feeder:
     """The fused-track feed (module doc) on its own thread, and the Zenoh alerts heard back."""
@@ -237,11 +207,11 @@ def _kill_loop(procs, cmd, feeder, gcs, db, iterations: int, seed: int) -> str:
         ready += any("READY swarm=" in ln for ln in p.lines)
         resent_runs += any("re-sent" in ln for ln in p.lines)
         per_run.append(len(feeder.pump_alerts()) - heard_before)
-        n_rows, n_pending = _check_record(db, (ready, it + 1), feeder.alerts, gcs.snapshot())
+        n_rows, n_pending = _check_record(db, (ready, it + 1), feeder.alerts, heard_texts(gcs))
         pending_at_kills += n_pending > 0
     # at the end (late arrivals included): everything heard is in the record
     feeder.bus.wait(0.5)
-    _check_record(db, (ready, iterations), feeder.pump_alerts(), gcs.snapshot())
+    _check_record(db, (ready, iterations), feeder.pump_alerts(), heard_texts(gcs))
     heard = {a.seq for a in feeder.alerts}
     # the loop did what it claims: kills right after alerts, alerts heard
     assert kinds["alert"] >= iterations // 4 and len(heard) >= kinds["alert"], (kinds, len(heard))
@@ -249,7 +219,7 @@ def _kill_loop(procs, cmd, feeder, gcs, db, iterations: int, seed: int) -> str:
     # before the mark; one written but not marked when its run died is sent by the next start)
     with Record(db, readonly=True) as rec:
         rows = rec.alerts()
-    said = set(gcs.snapshot())
+    said = set(heard_texts(gcs))
     unsaid = [r.alert.seq for r in rows if r.sent and r.alert.text not in said]
     assert not unsaid, f"alerts marked sent in the record that the GCS never heard: seq {unsaid}"
     pending = [r.alert.seq for r in rows if not r.sent]
