@@ -48,6 +48,13 @@ MB). The ground link does not keep up with 3 x 1,000 tracks at 2 Hz x 2 (it proc
 3,561 fused batches, 420 sim s behind at the end), so the alert latency is its backlog: p99 229 s.
 Dropped: 4 (3 peer batches, 1 listener gap); earlier runs on a busier machine dropped scans for
 want of a pose and peer batches after multi-second stalls of a payload's loop.
+
+2026-12-23 (defaults, nothing else running): payloads 0.43-0.45 of a core at x2 (0.21-0.23 per
+real-time second, 106-113 ms a scan), RSS 223-224 -> 223-226 MB; the ground link 0.43 of a core,
+2,149 of 3,558 fused batches processed, RSS 273 -> 964 MB, p99 latency 251 s; dropped 0. The drops
+of earlier runs (detection batches, peer batches, listener gaps) were Zenoh's send queue of 2
+batches losing fragmented DROP puts while the send thread waited for a CPU
+(payload.adapters.zenoh_bus ``TX_QUEUE_BATCHES``).
 """
 
 from __future__ import annotations
