@@ -82,6 +82,12 @@ each put waits on the send thread for every further fragment, at most
 ``congestion_control/drop/max_wait_before_drop_fragments`` (50 ms), and a loaded 2-core machine
 missed that: whole batches were dropped, on an idle loopback link. 16 slots take ~1 MB in flight per
 priority before DROP publishers drop (memory is allocated lazily). ``extra`` may override it."""
+CONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+"""How often a session retries a ``connect`` endpoint that is down (zenoh's default: 1 s, doubling to
+4 s). A payload killed and restarted by systemd listens again ~2 s later; its peers and the emulator,
+which connect to it, then took up to 4 s more to find it (measured: 3.7 s from its READY to its
+first peer and first detections, tests/integration/test_payload_restart.py). At most 1 s here; an
+attempt at a dead endpoint costs one refused TCP connection."""
 _TX_PRIORITIES = ("control", "real_time", "interactive_high", "interactive_low", "data_high", "data",
                   "data_low", "background")
 PLAIN_WARNING = (
@@ -268,6 +274,7 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
         ("scouting/multicast/enabled", settings.multicast_scouting),
         ("scouting/gossip/enabled", settings.gossip_scouting),
         *((f"transport/link/tx/queue/size/{prio}", TX_QUEUE_BATCHES) for prio in _TX_PRIORITIES),
+        ("connect/retry", CONNECT_RETRY),
         *(settings.tls.config_items() if settings.tls is not None else ()),
         *settings.extra.items(),
     ]

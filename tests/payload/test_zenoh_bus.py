@@ -23,6 +23,7 @@ import pytest
 
 from payload import keys, wire
 from payload.adapters.zenoh_bus import (
+    CONNECT_RETRY,
     TX_QUEUE_BATCHES,
     AliveEvent,
     Bus,
@@ -437,6 +438,8 @@ def test_config_builder_writes_the_plain_values():
     assert json.loads(cfg.get_json("scouting/gossip/enabled")) is True
     assert json.loads(cfg.get_json("transport/unicast/max_sessions")) == 12
     assert json.loads(cfg.get_json("transport/link/tx/queue/size/data")) == TX_QUEUE_BATCHES
+    retry = json.loads(cfg.get_json("connect/retry"))
+    assert retry["period_max_ms"] == CONNECT_RETRY["period_max_ms"] <= 1000
     # a peer given no listen endpoint listens nowhere (zenoh's default would be tcp/[::]:0, all interfaces)
     quiet = build_config(ZenohSettings(mode="peer", gossip_scouting=False))
     assert json.loads(quiet.get_json("listen/endpoints")) == []
