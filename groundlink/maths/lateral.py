@@ -73,14 +73,20 @@ def _window_means(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 
 def side_difference_std(tau_s: np.ndarray, gap: int, side: int, sample_interval_s: float) -> np.ndarray:
     """m(tau) (module docstring): std of the difference of the two side means for unit error std, (n,)
-    for tau_s (n,); white errors (tau = 0) give sqrt(2 / side)."""
-    off = (gap + np.arange(side)) * float(sample_interval_s)
-    tt = np.concatenate([-off, off])
+    for tau_s (n,); white errors (tau = 0) give sqrt(2 / side).
+
+    ``m^2 = g^T R g = sum_L c_L exp(-(L T)^2 / (2 tau^2))``: the side samples sit at whole multiples of the
+    interval T, so R_ij depends on the lag L = |i - j| in samples only, and ``c_L`` (the sum of g_i g_j
+    over the pairs at lag L) is fixed by the spans: one exponential per distinct lag (8 for side 3)
+    instead of one per pair (36)."""
+    o = np.concatenate([-(gap + np.arange(side)), gap + np.arange(side)])
     g = np.concatenate([-np.ones(side), np.ones(side)]) / side
-    d = tt[:, None] - tt[None, :]
+    lag = np.abs(o[:, None] - o[None, :])
+    c = np.bincount(lag.ravel(), weights=np.outer(g, g).ravel())
+    used = np.flatnonzero(c)
     tau = np.maximum(np.asarray(tau_s, float), 1e-6)
-    R = np.exp(-0.5 * (d[None] / tau[:, None, None]) ** 2)
-    return np.sqrt(np.maximum(np.einsum("i,kij,j->k", g, R, g), 0.0))
+    R = np.exp(-0.5 * (used * float(sample_interval_s) / tau[:, None]) ** 2)
+    return np.sqrt(np.maximum(R @ c[used], 0.0))
 
 
 def lateral_steps(

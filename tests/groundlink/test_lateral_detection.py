@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from bench.lane_changes import events, normal_runs, weaving_runs, worrying_times
+from groundlink.maths.lateral import side_difference_std
 from groundlink.maths.modes import LEFT_LANE_CHANGE, RIGHT_LANE_CHANGE
 from groundlink.recognition import recognise
 
@@ -145,3 +146,19 @@ def test_a_lateral_window_too_short_for_its_step_is_refused():
     text = 'name = "x"\nmethod = "significance"\n\n[lane_change]\nwindow_samples = 7\nside_samples = 3\n'
     with pytest.raises(ConfigError, match=r"lane_change.window_samples.*7.*side_samples - 1 = 4"):
         parse_profile(text, "x.toml")
+
+
+@pytest.mark.parametrize(("gap", "side"), [(1, 1), (2, 3), (3, 4)])
+def test_side_difference_std_by_lag_equals_the_quadratic_form(gap, side):
+    """m(tau) summed over distinct lags equals sqrt(g^T R g) over every pair (the module's definition),
+    from white errors (sqrt(2 / side)) to errors correlated far beyond the window."""
+    dt = 0.5
+    tau = np.array([0.0, 1e-3, 0.3, 1.0, 2.64, 7.5, 60.0])
+    off = (gap + np.arange(side)) * dt
+    tt = np.concatenate([-off, off])
+    g = np.concatenate([-np.ones(side), np.ones(side)]) / side
+    R = np.exp(-0.5 * ((tt[:, None] - tt[None, :])[None] / np.maximum(tau, 1e-6)[:, None, None]) ** 2)
+    want = np.sqrt(np.maximum(np.einsum("i,kij,j->k", g, R, g), 0.0))
+    got = side_difference_std(tau, gap, side, dt)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+    assert got[0] == pytest.approx(np.sqrt(2.0 / side))
