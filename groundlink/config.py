@@ -254,8 +254,9 @@ class TracksSection:
     this many MB (a ground link that falls behind drops the oldest, counted in ``zenoh_dropped``, and
     says so, instead of growing until it is killed). The last line of defence, not a way to keep up:
     the gap it leaves closes every open track (``timeout_s``), which then opens again and raises its
-    behaviours again (bench.load with 256 MB: tracks opened 16,531 against 8,369 without the bound,
-    alerts 11,532 against 7,216); 1 GB holds ~10 minutes of three UAVs' 1,000-track pictures."""
+    behaviours again (bench.load with 256 MB, on a machine with a stray busy loop on one core: tracks
+    opened 16,531 against 8,369 in a clean run without the bound, alerts 11,532 against 7,216); 1 GB
+    holds ~10 minutes of three UAVs' 1,000-track pictures."""
 
     timeout_s: float = 10.0
     max_tracks: int = 5000

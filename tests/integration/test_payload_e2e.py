@@ -24,7 +24,6 @@ import pytest
 from tests.integration.procs import (
     SPEEDUP_SLACK,
     SPEEDUP_SLACK_MAVLINK,
-    ProcGroup,
     TrackRecorder,
     free_tcp_port,
     free_udp_base,
@@ -41,13 +40,6 @@ DURATION_S = 170.0  # sim seconds of the paper route
 SETTLE_S = 30.0  # sim seconds before scoring (payload start, track initiation, confirmation)
 READY_TIMEOUT_S = 30.0
 pytestmark = pytest.mark.timeout(180)
-
-
-@pytest.fixture
-def procs():
-    group = ProcGroup()
-    yield group
-    group.close()
 
 
 def start_two_payloads(procs, tmp_path, swarm: str, udp_base: int, extra: str = SPEEDUP_SLACK):

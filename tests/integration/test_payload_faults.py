@@ -22,7 +22,6 @@ import pytest
 from payload import keys, wire
 from payload.adapters.zenoh_bus import Bus, ZenohSettings
 from tests.integration.procs import (
-    ProcGroup,
     TrackRecorder,
     free_tcp_port,
     free_udp_base,
@@ -75,13 +74,6 @@ class UdpRelay:
         self._thread.join(2.0)
         self.a.close()
         self.b.close()
-
-
-@pytest.fixture
-def procs():
-    group = ProcGroup()
-    yield group
-    group.close()
 
 
 def _status_counts(line: str, name: str) -> dict[str, int]:

@@ -58,7 +58,6 @@ from tests.integration.procs import (
     REPO,
     SPEEDUP_SLACK,
     SPEEDUP_SLACK_MAVLINK,
-    ProcGroup,
     TrackRecorder,
     free_tcp_port,
     free_udp_base,
@@ -80,13 +79,6 @@ AGREE_FOR_S = 20.0  # ... and the window over which agreement is measured
 READY_TIMEOUT_S = 30.0
 UNIT = REPO / "systemd" / "groundwatch-payload.service"
 pytestmark = pytest.mark.timeout(300)
-
-
-@pytest.fixture
-def procs():
-    group = ProcGroup()
-    yield group
-    group.close()
 
 
 def _restart_delay_s() -> float:

@@ -12,7 +12,6 @@ import time
 import pytest
 
 from tests.integration.procs import (
-    ProcGroup,
     free_tcp_port,
     free_udp_base,
     loopback,
@@ -21,13 +20,6 @@ from tests.integration.procs import (
 )
 
 pytestmark = pytest.mark.timeout(60)
-
-
-@pytest.fixture
-def procs():
-    group = ProcGroup()
-    yield group
-    group.close()
 
 
 def _config(tmp_path, listen: str):

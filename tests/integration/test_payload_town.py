@@ -17,7 +17,6 @@ import pytest
 from tests.integration.procs import (
     SPEEDUP_SLACK,
     SPEEDUP_SLACK_MAVLINK,
-    ProcGroup,
     TrackRecorder,
     free_tcp_port,
     free_udp_base,
@@ -35,13 +34,6 @@ VEHICLES = 30
 KILL_AT_S = 65.0  # traffic time at which payload 3 is killed
 SETTLE_S = 25.0
 pytestmark = pytest.mark.timeout(240)
-
-
-@pytest.fixture
-def procs():
-    group = ProcGroup()
-    yield group
-    group.close()
 
 
 def test_town_three_uavs_one_fused_track_per_vehicle_and_a_peer_killed(procs, tmp_path):

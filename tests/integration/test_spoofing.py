@@ -27,7 +27,6 @@ import groundlink._mavlink2  # noqa: F401  -- MAVLink 2 before pymavlink
 
 # isort: split
 import numpy as np
-import pytest
 
 from groundlink.alerts import StatusTextAssembler
 from payload import keys, wire
@@ -37,7 +36,6 @@ from payload.adapters.zenoh_bus import Bus, ZenohSettings
 from tests.integration import fused_feed as feed
 from tests.integration.procs import (
     VENV_BIN,
-    ProcGroup,
     free_tcp_port,
     free_udp_base,
     loopback,
@@ -157,15 +155,6 @@ class MavPeer:
 
 def _rogue_bus(zport: int) -> Bus:
     return Bus(ZenohSettings(mode="peer", connect=(loopback(zport),), multicast_scouting=False)).open()
-
-
-@pytest.fixture
-def procs():
-    group = ProcGroup()
-    try:
-        yield group
-    finally:
-        group.close()
 
 
 def test_payload_refuses_replays_and_foreign_tracks_and_tells_its_autopilot_once(tmp_path, procs):
