@@ -51,7 +51,9 @@ want of a pose and peer batches after multi-second stalls of a payload's loop.
 
 2026-12-23 (defaults, nothing else running): payloads 0.43-0.45 of a core at x2 (0.21-0.23 per
 real-time second, 106-113 ms a scan), RSS 223-224 -> 223-226 MB; the ground link 0.43 of a core,
-2,149 of 3,558 fused batches processed, RSS 273 -> 964 MB, p99 latency 251 s; dropped 0. The drops
+2,149 of 3,558 fused batches processed, RSS 273 -> 964 MB, p99 latency 251 s; dropped 0. A second
+run: payloads 0.41-0.46, RSS 222-236 -> 221-229 MB, dropped 15 (the ground link refused UAV 3's fused
+batches as more than tracks.timeout_s late: that payload fell behind its peers). The drops
 of earlier runs (detection batches, peer batches, listener gaps) were Zenoh's send queue of 2
 batches losing fragmented DROP puts while the send thread waited for a CPU
 (payload.adapters.zenoh_bus ``TX_QUEUE_BATCHES``).
