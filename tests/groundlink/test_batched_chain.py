@@ -19,6 +19,7 @@ from groundlink.chain import (
     Decided,
     LiveConfig,
     LiveTrack,
+    _transitions,
     classifier_span_samples,
     extract_alerts,
     live_flush,
@@ -29,7 +30,6 @@ from groundlink.chain import (
 from groundlink.maths.matching import collapse_runs, count, mode_string
 from groundlink.maths.modes import classify, decision_lag_samples
 from groundlink.maths.smoothing import fixed_lag_smooth
-from payload.maths.singer import singer_process_noise, singer_transition
 from tests.groundlink.test_chain import _town_track
 
 T = 0.5
@@ -66,27 +66,6 @@ def ref_live_flush(track: LiveTrack, config: LiveConfig) -> tuple[LiveTrack, lis
     return _live_run(track, config, final=True)
 
 
-@functools.lru_cache(maxsize=64)
-def _singer_fq(dt: float, alpha: float, sigma_m: float) -> tuple[np.ndarray, np.ndarray]:
-    F, Q = singer_transition(dt, alpha), singer_process_noise(dt, alpha, sigma_m)
-    F.setflags(write=False)
-    Q.setflags(write=False)
-    return F, Q
-
-
-def _live_transitions(t_s: np.ndarray, alpha: float, sigma_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_transitions` (the same rounding of the intervals, the same F and Q), with F, Q cached."""
-    K = t_s.shape[0]
-    F = np.empty((K, 6, 6))
-    Q = np.empty((K, 6, 6))
-    F[0], Q[0] = np.eye(6), 0.0
-    dt = np.round(np.diff(t_s), 6)
-    for d in np.unique(dt):
-        sel = np.flatnonzero(dt == d) + 1
-        F[sel], Q[sel] = _singer_fq(float(d), float(alpha), float(sigma_m))
-    return F, Q
-
-
 def _uses_stop_duration(rule) -> bool:
     return any(c.kind == "feature" and c.feature == "stop_duration_s" for c in rule.when)
 
@@ -98,7 +77,7 @@ def _smooth_final(tr: LiveTrack, config: LiveConfig, final: bool) -> LiveTrack:
     n = r if final else max(r - S, 0)
     if n == 0:
         return tr
-    F, Q = _live_transitions(tr.raw_t_s, config.alpha, config.sigma_m)
+    F, Q = _transitions(tr.raw_t_s, config.alpha, config.sigma_m)
     xs, Ps = fixed_lag_smooth(tr.raw_x_f, tr.raw_cov, F, Q, S)  # = smooth_estimates(..., lag=S)
     t_new, x_new = tr.raw_t_s[:n], xs[:n]
     speed = np.hypot(x_new[:, 1], x_new[:, 4])  # groundlink.behaviours.features: stop_duration_s
