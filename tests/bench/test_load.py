@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from bench.load import Counters, parse_status
+from tests.integration.procs import pid_running
 
 REPO = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.timeout(240)
@@ -56,16 +57,6 @@ def test_quick_run_reports_the_contract_keys_with_sane_values():
         assert r["p99_latency_ms"] is None
 
 
-def _alive(pid: int) -> bool:
-    """Whether ``pid`` still runs one of this project's commands (a reused pid would not)."""
-    try:
-        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(") ", 1)[1][0]
-    except (FileNotFoundError, ProcessLookupError, IndexError):
-        return False
-    return b"groundwatch" in cmdline and state != "Z"
-
-
 def test_sigterm_stops_every_component_it_started():
     proc = subprocess.Popen([sys.executable, "-m", "bench.load", "--quick"], cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
@@ -77,16 +68,16 @@ def test_sigterm_stops_every_component_it_started():
                 if m.group(1) == "sitl":
                     break
         assert len(pids) == 6, pids  # console, three payloads, ground link, emulator
-        assert all(_alive(p) for p in pids)
+        assert all(pid_running(p) for p in pids)
         proc.send_signal(signal.SIGTERM)
         rest = proc.stderr.read()
         assert proc.wait(timeout=60) == 130, rest[-2000:]
         assert "interrupted; every component stopped" in rest
-        assert [p for p in pids if _alive(p)] == []
+        assert [p for p in pids if pid_running(p)] == []
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
         for p in pids:
-            if _alive(p):
+            if pid_running(p):
                 os.kill(p, signal.SIGKILL)

@@ -5,28 +5,15 @@ the run ends with exit 0 and the summary, the fused error against truth is the t
 from __future__ import annotations
 
 import json
-import os
 import re
 import subprocess
 import sys
 
 import pytest
 
-from tests.integration.procs import REPO
+from tests.integration.procs import REPO, pid_running
 
 pytestmark = pytest.mark.timeout(120)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie is gone as far as running goes
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().split(")")[-1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
 
 
 def test_demo_short_run_summary_and_nothing_left_behind(tmp_path):
@@ -41,7 +28,7 @@ def test_demo_short_run_summary_and_nothing_left_behind(tmp_path):
         assert re.search(rf"demo: {name} ready: ", out), name
     pids = json.loads(re.search(r"^demo: pids (\{.*\})$", out, re.M).group(1))
     assert set(pids) == {"console", "payload1", "payload2", "groundlink", "sitl"}
-    assert not [name for name, pid in pids.items() if _alive(pid)]
+    assert not [name for name, pid in pids.items() if pid_running(pid)]
     stopped = json.loads(re.search(r"^demo: stopped (\{.*\})$", out, re.M).group(1))
     assert stopped == {name: 0 for name in pids}
     assert "SUMMARY" in out
