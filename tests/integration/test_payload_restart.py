@@ -33,7 +33,7 @@ survivor's tracks (which, before the hints, was a lasting disagreement: 0/8 vehi
 
 After its READY the restarted payload waits for its peer and the emulator, which connect to it, to
 find it again: with zenoh's default retry (1 s doubling to 4 s) that took 30-38 traffic s (3-4 wall s
-at 10x) and the long variant failed 4 of 4 runs (4-8 of the >= 10 common times in the window);
+at 10x) and the long variant failed 9 of 11 runs (2-9 of the >= 10 common times in the window);
 with payload.adapters.zenoh_bus ``CONNECT_RETRY`` (at most 1 s) its first fused batch came 1-7
 traffic s after READY (2026-12-23).
 
