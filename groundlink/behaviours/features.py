@@ -95,6 +95,12 @@ class Kinematics:
                              "expected (K,), (K, 2), (K, 2)")
 
 
+def wrap_pi(angle_rad: np.ndarray) -> np.ndarray:
+    """Angles wrapped into [-pi, pi): ``(a + pi) mod 2 pi - pi`` (elementwise; cheaper than the
+    phase of ``exp(i a)``)."""
+    return np.remainder(angle_rad + np.pi, 2.0 * np.pi) - np.pi
+
+
 def _window_sum(c: np.ndarray, window: int) -> np.ndarray:
     """Given c[j] = sum of x[:j] (length K + 1), the sums of x over each trailing window (K,)."""
     K = c.shape[0] - 1
@@ -157,7 +163,7 @@ def window_values(
     speed = np.hypot(vel[:, 0], vel[:, 1])
     if name == "heading_change_deg":
         psi = np.arctan2(vel[:, 1], vel[:, 0])
-        d = np.concatenate([[0.0], np.angle(np.exp(1j * np.diff(psi)))])
+        d = np.concatenate([[0.0], wrap_pi(np.diff(psi))])
         moving = speed >= params.moving_speed_mps
         d[1:] *= moving[1:] & moving[:-1]
         # the increment into sample j belongs to the window only when j - 1 is in it too: sum j in (start, k]
@@ -245,7 +251,7 @@ def _weave_z(xy: np.ndarray, vel: np.ndarray, k: np.ndarray, start: np.ndarray, 
     q = max(window // 4, 1)
     chord = win[:, -q:].mean(axis=1) - win[:, :q].mean(axis=1)
     ang = np.arctan2(v[..., 1], v[..., 0]) - np.arctan2(chord[:, 1], chord[:, 0])[:, None]
-    dev = np.degrees(np.abs(np.angle(np.exp(1j * ang)))).max(axis=1)
+    dev = np.degrees(np.abs(wrap_pi(ang))).max(axis=1)
     slow = np.hypot(v[..., 0], v[..., 1]).min(axis=1) < params.moving_speed_mps
     beats = np.abs(z) >= params.weave_rival_ratio * np.abs(z_step)
     out[full] = np.where((dev <= params.weave_max_heading_dev_deg) & ~slow & beats, np.abs(z), 0.0)

@@ -233,6 +233,24 @@ def _trailing_min(x: np.ndarray, n: int) -> np.ndarray:
     return sliding_window_view(padded, n, axis=-1).min(axis=-1)
 
 
+def _trailing_signs(sig: np.ndarray, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Over the trailing window ``max(0, k - w + 1) .. k`` of every sample k of ``sig`` (n, K) in
+    {-1, 0, 1}: whether it holds a +1, whether it holds a -1, and its first nonzero sign (0 if none).
+    By running counts and the next nonzero index, O(n K) whatever ``w``."""
+    n, K = sig.shape
+    lead = np.zeros((n, w), dtype=np.int64)
+    c_pos = np.concatenate([lead, np.cumsum(sig > 0, axis=1)], axis=1)
+    c_neg = np.concatenate([lead, np.cumsum(sig < 0, axis=1)], axis=1)
+    pos = c_pos[:, w:] > c_pos[:, :K]
+    neg = c_neg[:, w:] > c_neg[:, :K]
+    k = np.arange(K)
+    nonzero_at = np.where(sig != 0, k, K)
+    next_nonzero = np.minimum.accumulate(nonzero_at[:, ::-1], axis=1)[:, ::-1]  # first nonzero index >= j
+    f = next_nonzero[:, np.maximum(k - w + 1, 0)]
+    first = np.where(f <= k, np.take_along_axis(sig, np.minimum(f, K - 1), axis=1), 0.0)
+    return pos, neg, first
+
+
 def _centred_any(x: np.ndarray, half: int) -> np.ndarray:
     """any of x[..., k - half .. k + half] for every k (bool, last axis)."""
     return _centred_any_max(x.astype(float), half) > 0
@@ -410,10 +428,7 @@ def _classify_significance(t, p, profile, states, covs) -> np.ndarray:
     # forward modes from significant a_f signs over the trailing window: only + (or none) 4, only - 5,
     # both 6 when the first nonzero sign is + else 3
     sig = np.where(np.abs(a_f) > np.maximum(fw.deadband_mps2, fw.sigma * af_std), np.sign(a_f), 0.0)
-    w = fw.window_samples
-    win = sliding_window_view(np.concatenate([np.zeros((n, w - 1)), sig], axis=1), w, axis=1)  # (n, K, w)
-    pos, neg = (win > 0).any(axis=-1), (win < 0).any(axis=-1)
-    first = np.take_along_axis(win, np.argmax(win != 0, axis=-1)[..., None], axis=-1)[..., 0]
+    pos, neg, first = _trailing_signs(sig, fw.window_samples)
     modes = np.where(~neg, ACCELERATING, np.where(~pos, DECELERATING,
                                                   np.where(first > 0, CLOSING_GAP, WIDENING_GAP)))
     modes = modes.astype(np.int8)

@@ -273,3 +273,14 @@ def test_a_malformed_rule_is_refused_with_line_and_reason(old, new, line, reason
 def test_the_good_rule_text_loads():
     lib = parse_library(RULE, "mine.toml")
     assert [r.name for r in lib.rules] == ["one", "two"] and lib.rules[0].window == 30
+
+
+def test_wrap_pi_is_the_phase_of_the_unit_phasor():
+    """wrap_pi (the heading features' wrap) equals angle(exp(i a)) on [-pi, pi), far angles too."""
+    from groundlink.behaviours.features import wrap_pi
+
+    a = np.random.default_rng(3).uniform(-40.0, 40.0, 10_000)
+    got = wrap_pi(a)
+    assert ((got >= -np.pi) & (got < np.pi)).all()
+    np.testing.assert_allclose(got, np.angle(np.exp(1j * a)), atol=1e-12)
+    assert wrap_pi(np.array([np.pi]))[0] == -np.pi

@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from numpy.lib.stride_tricks import sliding_window_view
 
 from groundlink.maths.approximation import window_fit
 from groundlink.maths.modes import (
@@ -19,6 +20,7 @@ from groundlink.maths.modes import (
     STOPPING,
     UNDEFINED,
     WIDENING_GAP,
+    _trailing_signs,
     classify,
     classify_windows_paper,
     driving_quantities,
@@ -236,3 +238,18 @@ def test_decision_lag_bounds_how_far_ahead_a_mode_looks():
     for cut in (60, 75, 90, 120):  # classify a prefix: modes older than the lag must not change
         part = classify(t[:cut], est.xy[0, :cut], DEFAULT, est.state[0, :cut], est.cov[:cut])
         assert (part[: cut - lag] == full[: cut - lag]).all()
+
+
+@pytest.mark.parametrize("w", [1, 2, 5, 9])
+def test_trailing_signs_match_the_sliding_window_they_replace(w):
+    """_trailing_signs (running counts) against the (n, K, w) sliding window the forward modes used."""
+    rng = np.random.default_rng(w)
+    assert all(a.shape == (5, 0) for a in _trailing_signs(np.zeros((5, 0)), w))
+    for K in (1, 3, 7, 60):
+        sig = rng.choice([-1.0, 0.0, 0.0, 1.0], size=(5, K))
+        win = sliding_window_view(np.concatenate([np.zeros((5, w - 1)), sig], axis=1), w, axis=1)
+        first = np.take_along_axis(win, np.argmax(win != 0, axis=-1)[..., None], axis=-1)[..., 0]
+        pos, neg, got_first = _trailing_signs(sig, w)
+        np.testing.assert_array_equal(pos, (win > 0).any(axis=-1))
+        np.testing.assert_array_equal(neg, (win < 0).any(axis=-1))
+        np.testing.assert_array_equal(got_first, first)
