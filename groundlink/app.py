@@ -21,7 +21,8 @@ One loop on one thread (zenoh callbacks only queue, payload.adapters.zenoh_bus):
    wall clock.
 4. **Track end.** A track without an estimate for ``tracks.timeout_s`` of message time (against the
    newest message time seen) is flushed through the chain (its last samples decided), closed in the
-   record, then forgotten. A batch older than that is late (refused, ``time_backwards``), unless
+   record, then forgotten. A batch older than that is late (refused, ``time_backwards``; duplicates
+   if every track in it has had a newer estimate from another UAV), unless
    several come in increasing time: the message clock restarted, every track is closed and the
    picture starts again.
 5. **Alerts** (groundlink.alerting.Alerter): repeats suppressed (groundlink.alerts.RepeatFilter),
@@ -385,8 +386,9 @@ class GroundLinkApp:
         self.close_stale()
 
     def _clock_went_back(self, batch: wire.TrackBatch) -> bool:
-        """A batch older than every open track's time-out: a late one (refused, ``time_backwards``),
-        or the message clock restarted (a replay, a restarted simulation) once CLOCK_RESET_BATCHES
+        """A batch older than every open track's time-out: a late one (refused, ``time_backwards``;
+        counted as duplicates instead when every track in it is open and has had an estimate at or after
+        its time from another UAV, so that nothing in it is lost), or the message clock restarted (a replay, a restarted simulation) once CLOCK_RESET_BATCHES
         such batches in increasing time have come: then every track is closed and the picture starts
         again from this time. True when the batch is to be taken."""
         t = float(batch.t_s)
@@ -394,6 +396,12 @@ class GroundLinkApp:
             self._behind = []
         self._behind.append(t)
         if len(self._behind) < CLOCK_RESET_BATCHES:
+            tracks = self.tracks
+            if all(tid in tracks and t <= tracks[tid].last_t_s for tid in batch.track_id.tolist()):
+                # a late UAV's picture of tracks others have given since: nothing in it is new
+                self.counters.batches += 1
+                self.counters.duplicates += len(batch.track_id)
+                return False
             self._refuse("time_backwards", f"uav {batch.uav_id} batch at t_s={t:.3f}, "
                          f"more than tracks.timeout_s before {self.t_latest_s:.3f}")
             return False

@@ -351,6 +351,18 @@ def test_late_batch_refused_and_a_restarted_message_clock_starts_the_picture_aga
     assert {s.track_id: s.closed_t_s for s in app.record.tracks()}[5] == 100.0
 
 
+def test_a_late_batch_of_tracks_others_gave_since_is_duplicates_not_refused(small):
+    """UAV 3 fallen behind: its batch more than tracks.timeout_s late, every track in it open with a
+    newer estimate from UAV 1, loses nothing (duplicates); one holding a track not open is refused."""
+    app, gcs, db = small
+    app.on_sample(fused_key(1), wire.encode(one_batch(uav=1, t=100.0, ids=(5, 7))))
+    app.on_sample(fused_key(3), wire.encode(one_batch(uav=3, t=80.0, ids=(5, 7))))
+    assert app.counters.refused["time_backwards"] == 0 and app.counters.duplicates == 2
+    assert app.counters.batches == 2 and app.t_latest_s == 100.0
+    app.on_sample(fused_key(3), wire.encode(one_batch(uav=3, t=80.5, ids=(5, 9))))  # 9: nobody else's
+    assert app.counters.refused["time_backwards"] == 1 and set(app.tracks) == {5, 7}
+
+
 def test_start_up_failure_returns_1_without_ready(tmp_path):
     """A MAVLink link that cannot be opened (its UDP port taken) ends run() with 1, no READY sent."""
     busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
