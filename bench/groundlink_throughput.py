@@ -4,9 +4,9 @@ Run from the repository root:  ``.venv/bin/python -m bench.groundlink_throughput
 
 What is timed: the live chain (fixed-lag smoothing, modes, behaviour rules and alert extraction of the
 samples it decides; groundlink.chain, with the ground link's ``[recognition]`` defaults: every_samples
-4, smoother lag 4) fed as groundlink.app feeds it: one estimate of every track per 0.5 s batch, the
-tracks entering at staggered ticks (so that a quarter of them decide at each batch, as tracks that start
-at different times do).
+8, smoother lag 4) fed as groundlink.app feeds it: one estimate of every track per 0.5 s batch, the
+tracks entering at staggered ticks (so that one in every_samples of them decides at each batch, as
+tracks that start at different times do).
 
 Data: ordinary town drives (sitl.traffic.scenarios.normal_drive: junction turns, stops at lights,
 overtaking lane changes) observed at 2 Hz with a ``--sigma`` m position error and tracked by a Singer

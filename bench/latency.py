@@ -25,10 +25,13 @@ detection published before the alert arrived (what the ground link's lags and ca
 wait for, in sim seconds -- and any backlog of a process that does not keep up with the speed-up), and
 "after last det ms", the wall time from that detection's publication to the arrival.
 
-Measured (2 cores, shared): at x1, 12 cars x 2 U-turns: p50 ~12.6 s, p99 ~14.6 s, almost all of it the
-ground link's decision lag (the default profile's 16 samples + smoother_lag_samples 4 = 10 s) and its
-every_samples = 4 cadence; ~40 ms after the last detection. At x5 the message-time part shrinks 5x,
-but the ground link falls behind on later U-turns (waited up to ~26 message s).
+Measured (2 cores, shared; 2026-12-23): at x1, 12 cars x 2 U-turns, 23 of 24 U-turns alerted: p50
+22.5 s, p99 26.2 s, max 26.5 s, almost all of it message time the ground link waits (the default
+profile's decision lag of 39 samples + smoother_lag_samples 4 = 21.5 s, and its every_samples = 8
+cadence, up to 3.5 s more); 28 ms after the last detection. With every_samples = 4 in the same run
+(another tree): p50 22.5 s, p99 24.2 s, max 24.5 s. (Earlier figures, p50 ~12.6 s, were of a profile
+with a decision lag of 16 samples.) At x5 the message-time part shrinks 5x, but the ground link fell
+behind on later U-turns (waited up to ~26 message s; measured with that earlier profile).
 
 Each alert is matched to the U-turn of its vehicle (its fused track paired with the truth,
 sitl.demo_score) whose t* is nearest the alert's own message time; alerts matching none (further

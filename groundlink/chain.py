@@ -593,7 +593,10 @@ class LiveConfig:
     """Settings of the incremental chain (:func:`live_steps`; the section comment above).
 
     ``every_samples``: the chain decides after this many new estimates (smoothing, modes and rules of the
-    samples decided then, a cost independent of the track's age); ``smoother_lag_samples``: the fixed lag
+    samples decided then, a cost independent of the track's age; the decisions themselves do not depend
+    on it: a larger value decides the same samples the same way up to ``every_samples - 1`` estimates
+    later, for less CPU, each run re-reading the classifier's span and the rules' windows once for
+    more samples); ``smoother_lag_samples``: the fixed lag
     S of the smoothing; the decision lag of the profile
     (:func:`groundlink.maths.modes.decision_lag_samples`) plus S holds back the newest samples;
     ``history_samples``: smoothed samples kept per track, 0 or fewer than
@@ -605,7 +608,7 @@ class LiveConfig:
     behaviours: Library
     alpha: float = DEFAULT_ALPHA
     sigma_m: float = DEFAULT_SIGMA_M
-    every_samples: int = 4
+    every_samples: int = 8
     smoother_lag_samples: int = 4
     history_samples: int = 0
     min_absence_s: float = 0.0

@@ -201,7 +201,7 @@ class RecognitionSection:
 
     profile: str = "default"
     behaviours: str = "default"
-    every_samples: int = 4
+    every_samples: int = 8
     smoother_lag_samples: int = 4
     history_samples: int = 0
     min_absence_s: float = 0.0

@@ -43,7 +43,7 @@ def test_minimal_config_takes_the_defaults():
         "groundwatch", 10.0, 60.0, 250)
     assert c.mavlink.out_config().gcs_urls == ("udpout:127.0.0.1:14550",)
     live = c.recognition.live_config()
-    assert live.profile.name == "default" and live.every_samples == 4
+    assert live.profile.name == "default" and live.every_samples == 8
 
 
 def _with(section: str, **fields):
