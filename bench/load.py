@@ -424,6 +424,8 @@ def run(args: argparse.Namespace, work: Path) -> dict:
             keep.mkdir(parents=True, exist_ok=True)
             for c in children.children:
                 (keep / f"{c.name}.log").write_text("\n".join(c.lines) + "\n")
+            for part in sorted(work.glob("record.db*")):  # the ground link's record (and its WAL, if left)
+                shutil.copy2(part, keep / part.name)
     r = summarise(args, counters, listener, warm, end, payloads, warm_stale, gl_behind, gl_lag_s, drain_wall)
     # CPU per scan used: a figure that does not shrink when scans are dropped or the loop lags
     r["scans_measured_by_payload"] = scans
@@ -562,7 +564,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0, help="traffic and sensor seed (default 0)")
     ap.add_argument("--progress-s", type=float, default=10.0, metavar="S", help="progress every S wall s")
     ap.add_argument("--ready-timeout", type=float, default=90.0, metavar="S", help="wall s to READY (90)")
-    ap.add_argument("--keep", metavar="DIR", help="write each process's output lines to DIR/NAME.log")
+    ap.add_argument("--keep", metavar="DIR",
+                    help="write each process's output lines to DIR/NAME.log and the ground link's record "
+                         "to DIR/record.db (for groundwatch-groundlink report)")
     ap.add_argument("--quick", action="store_true",
                     help="a tiny run for tests: 30 vehicles, 1 sim minute at x4, 20 s warm-up "
                          "(explicit flags still win)")

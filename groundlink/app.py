@@ -387,10 +387,11 @@ class GroundLinkApp:
 
     def _clock_went_back(self, batch: wire.TrackBatch) -> bool:
         """A batch older than every open track's time-out: a late one (refused, ``time_backwards``;
-        counted as duplicates instead when every track in it is open and has had an estimate at or after
-        its time from another UAV, so that nothing in it is lost), or the message clock restarted (a replay, a restarted simulation) once CLOCK_RESET_BATCHES
-        such batches in increasing time have come: then every track is closed and the picture starts
-        again from this time. True when the batch is to be taken."""
+        counted as duplicates instead when every track in it is open and has had an estimate at or
+        after its time from another UAV, so that nothing in it is lost), or the message clock restarted
+        (a replay, a restarted simulation) once CLOCK_RESET_BATCHES such batches in increasing time
+        have come: then every track is closed and the picture starts again from this time. True when
+        the batch is to be taken."""
         t = float(batch.t_s)
         if self._behind and t <= self._behind[-1]:
             self._behind = []

@@ -8,6 +8,7 @@ import json
 import os
 import re
 import signal
+import sqlite3
 import subprocess
 import sys
 from pathlib import Path
@@ -37,9 +38,10 @@ def test_status_lines_are_parsed_and_summaries_totalled():
     assert parse_status("12:00:00.000 INFO READY uav=1") is None
 
 
-def test_quick_run_reports_the_contract_keys_with_sane_values():
-    out = subprocess.run([sys.executable, "-m", "bench.load", "--quick"], cwd=REPO, capture_output=True,
-                         text=True, timeout=200)
+def test_quick_run_reports_the_contract_keys_with_sane_values(tmp_path):
+    keep = tmp_path / "keep"
+    out = subprocess.run([sys.executable, "-m", "bench.load", "--quick", "--keep", str(keep)], cwd=REPO,
+                         capture_output=True, text=True, timeout=200)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "load: sim" in out.stderr  # progress on stderr
     r = json.loads(out.stdout.strip().splitlines()[-1])
@@ -55,6 +57,12 @@ def test_quick_run_reports_the_contract_keys_with_sane_values():
         assert 0.0 < r["p99_latency_ms"] < 120_000.0
     else:
         assert r["p99_latency_ms"] is None
+    # --keep: every process's lines, and the ground link's record holding what it sent
+    assert {"groundlink.log", "payload1.log", "sitl.log", "console.log"} <= {p.name for p in keep.iterdir()}
+    with sqlite3.connect(keep / "record.db") as db:
+        assert db.execute("SELECT count(*) FROM alerts WHERE sent = 1").fetchone()[0] == \
+            r["alerts_sent_by_groundlink"]
+        assert db.execute("SELECT count(*) FROM tracks").fetchone()[0] >= 25
 
 
 def test_sigterm_stops_every_component_it_started():
