@@ -17,6 +17,10 @@ What is measured:
   payload does K seconds of sim work a wall second, so ``payload_cpu_share`` (the largest, as run) is
   also given per real-time second, ``payload_cpu_share_realtime`` = share / K. The ground link's and
   the emulator's shares are given too.
+- **Fusion completeness**: of each payload's fusions over the measured interval, the share that
+  fused all UAVs' batches (its status line's ``fused_uavs`` counts; ``fused_all_uavs_share``: the
+  smallest). A payload short of CPU fuses before its peers' batches are in, and a fusion of fewer
+  UAVs costs less: its CPU share is only the payload's cost when this share is near 1.
 - **Memory**: VmRSS (``/proc/PID/status``) of each payload at the end of the warm-up and at the end;
   ``rss_mb_start`` / ``rss_mb_end`` are the largest over the payloads.
 - **Alert latency**, per alert heard on Zenoh (the ground link's structured Alert, ``t_s`` = the
@@ -176,10 +180,11 @@ class Counters:
             st = self.running.get(name, {})
         return _int_prefix(st.get(key, "0"))
 
-    def reasons(self, name: str, key: str) -> dict[str, int]:
-        """The ``reason=n`` summary ``key`` of the final status line, as a dict."""
+    def reasons(self, name: str, key: str, final: bool = True) -> dict[str, int]:
+        """The ``reason=n`` summary ``key`` of the final status line (``final``, when there is one)
+        or of the newest, as a dict."""
         with self.lock:
-            st = (self.final if name in self.final else self.status).get(name, {})
+            st = (self.final if final and name in self.final else self.status).get(name, {})
         v = st.get(key, "0").split("[", 1)[-1].rstrip("]")
         return {k: int(n) for k, _, n in (p.partition("=") for p in v.split(",")) if n.isdigit()}
 
@@ -348,6 +353,7 @@ def run(args: argparse.Namespace, work: Path) -> dict:
         warm: Sample | None = None
         warm_stale: dict[str, int] = {}
         warm_scans: dict[str, int] = {}
+        warm_fused: dict[str, dict[str, int]] = {p: {} for p in payloads}
         last_progress = time.monotonic()
         latest: Sample | None = None
         while sitl.running():
@@ -364,6 +370,7 @@ def run(args: argparse.Namespace, work: Path) -> dict:
                 warm = _sample(children, procs)
                 warm_stale = {p: counters.get(p, "stale_pose", final=False) for p in payloads}
                 warm_scans = {p: counters.get(p, "scans", final=False) for p in payloads}
+                warm_fused = {p: counters.reasons(p, "fused_uavs", final=False) for p in payloads}
                 _say(f"warm-up done at sim {sim:.0f} s: rss MB "
                      + ", ".join(f"{p} {warm.rss_mb[p]:.0f}" for p in procs))
             now = time.monotonic()
@@ -429,10 +436,26 @@ def run(args: argparse.Namespace, work: Path) -> dict:
     r = summarise(args, counters, listener, warm, end, payloads, warm_stale, gl_behind, gl_lag_s, drain_wall)
     # CPU per scan used: a figure that does not shrink when scans are dropped or the loop lags
     r["scans_measured_by_payload"] = scans
+    r["fused_all_uavs_share_by_payload"] = {
+        p: fused_all_uavs_share(warm_fused[p], counters.reasons(p, "fused_uavs"), len(payloads))
+        for p in payloads}
+    shares = [v for v in r["fused_all_uavs_share_by_payload"].values() if v is not None]
+    r["fused_all_uavs_share"] = min(shares) if shares else None
     r["cpu_ms_per_scan_by_payload"] = {
         p: round(1e3 * (end.cpu_s[p] - warm.cpu_s[p]) / scans[p], 1) if scans[p] > 0 else None
         for p in payloads}
     return r
+
+
+def fused_all_uavs_share(warm: dict[str, int], end: dict[str, int], n_uavs: int) -> float | None:
+    """Of a payload's fusions over the measured interval (its ``fused_uavs`` counts by how many UAVs'
+    batches counted, at the warm-up's end and at the end), the share that fused all ``n_uavs``; None
+    when it fused nothing. A payload that cannot keep up fuses before its peers' batches are in."""
+    total = sum(end.values()) - sum(warm.values())
+    if total <= 0:
+        return None
+    key = str(n_uavs)
+    return round((end.get(key, 0) - warm.get(key, 0)) / total, 3)
 
 
 def summarise(args, counters: Counters, listener: Listener, warm: Sample, end: Sample, payloads: list[str],
@@ -540,6 +563,8 @@ def _table(r: dict) -> None:
     per_scan = r["cpu_ms_per_scan_by_payload"]
     print("payload CPU ms per scan used: " + ", ".join(
         f"{p} {v} ({r['scans_measured_by_payload'][p]} scans)" for p, v in per_scan.items()))
+    print(f"fusions of all {r['uavs']} UAVs' batches: " + ", ".join(
+        f"{p} {v}" for p, v in r["fused_all_uavs_share_by_payload"].items()))
     print(f"alerts: {r['alerts_zenoh']} on Zenoh ({r['alerts_console']} at the console), latency p50 "
           f"{r['p50_latency_ms']} ms, p99 {r['p99_latency_ms']} ms (of it: the chain waited p50 "
           f"{r['p50_waited_msg_s']} message s for newer scans; p99 {r['p99_after_newest_detection_ms']} ms "

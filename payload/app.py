@@ -142,6 +142,7 @@ class Counters:
         self.refused_tracks: Counter[str] = Counter()
         self.stale_reasons: Counter[str] = Counter()
         self.errors: Counter[str] = Counter()
+        self.fused_by_uavs: Counter[str] = Counter()  # fusions by how many UAVs' batches counted
 
 
 @dataclass
@@ -648,6 +649,7 @@ class PayloadApp:
         self._last_fusion_s = t_fuse
         self.last_fused = fused
         self.counters.tracks_fused = len(fused)
+        self.counters.fused_by_uavs[str(len(fused.active_uavs))] += 1
         assert self.bus is not None
         try:
             batch = wire.TrackBatch(
@@ -698,6 +700,7 @@ class PayloadApp:
             f"stale_pose={c.stale_pose_batches}[{_summary(c.stale_reasons)}] "
             f"tracks_local={c.tracks_local} tracks_fused={c.tracks_fused} "
             f"peers={len(self._alive)}{sorted(self._alive)} fusing={list(fusing)} "
+            f"fused_uavs={_summary(c.fused_by_uavs)} "
             f"peer_batches={c.peer_batches} peer_silent={c.peer_silent} zenoh_reopened={c.zenoh_reopened} "
             f"peer_refused={_summary(c.refused_tracks)} "
             f"published_local={c.local_published} published_fused={c.fused_published} "

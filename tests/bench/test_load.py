@@ -53,6 +53,10 @@ def test_quick_run_reports_the_contract_keys_with_sane_values(tmp_path):
     assert isinstance(r["dropped"], int) and r["dropped"] == sum(r["dropped_by"].values()) >= 0
     assert r["tracks_local"] >= 25  # 30 vehicles and the weaver, in view of every UAV
     assert r["fused_batches_published"] > 0 and r["groundlink_batches_processed"] > 0
+    shares = r["fused_all_uavs_share_by_payload"]
+    assert set(shares) == {"payload1", "payload2", "payload3"}
+    assert r["fused_all_uavs_share"] == min(shares.values())
+    assert all(0.0 <= v <= 1.0 for v in shares.values())
     if r["alerts_with_latency"]:
         assert 0.0 < r["p99_latency_ms"] < 120_000.0
     else:
@@ -89,3 +93,14 @@ def test_sigterm_stops_every_component_it_started():
         for p in pids:
             if pid_running(p):
                 os.kill(p, signal.SIGKILL)
+
+
+def test_fused_all_uavs_share_counts_the_measured_interval_only():
+    from bench.load import fused_all_uavs_share
+
+    assert fused_all_uavs_share({"1": 4, "3": 2}, {"1": 5, "2": 3, "3": 8}, 3) == round(6 / 10, 3)
+    assert fused_all_uavs_share({"3": 5}, {"3": 5}, 3) is None  # no fusion after the warm-up
+    assert fused_all_uavs_share({}, {"2": 7}, 3) == 0.0
+    c = Counters()
+    c.on_line("payload1", "12:00:00.000 INFO status: uav=1 fusing=[1, 2] fused_uavs=1=3,2=40 scans=43", 0.0)
+    assert c.reasons("payload1", "fused_uavs", final=False) == {"1": 3, "2": 40}

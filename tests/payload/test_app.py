@@ -13,7 +13,7 @@ import pytest
 from payload import keys, wire
 from payload.adapters.sd_notify import Notifier
 from payload.adapters.zenoh_bus import AliveEvent, Received
-from payload.app import PayloadApp, RateLimiter, link_config
+from payload.app import PayloadApp, RateLimiter, _summary, link_config
 from payload.cli import main
 from payload.config import parse_config
 from payload.conversion import detections_to_ground
@@ -207,6 +207,9 @@ def test_peer_tracks_are_fused_until_its_token_goes(app):
     fused = app.last_fused
     assert fused is not None and len(fused) == 1 and int(fused.contributors[0]) == 0b11
     assert app.counters.peer_batches == 10 and app.counters.fused_published >= 9
+    by_uavs = app.counters.fused_by_uavs  # the fusions by how many UAVs counted: this one and UAV 2
+    assert sum(by_uavs.values()) == app.counters.fused_published and by_uavs["2"] >= 8
+    assert f"fused_uavs={_summary(by_uavs)} " in app.status_line()
     app._on_alive(AliveEvent(keys.alive_key(SWARM, "payload", "uav2"), False, 0.0))
     assert app._alive == set() and 2 not in app._batches
     deliver(app, key, wire.encode(scan(5.5)))
