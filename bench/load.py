@@ -61,6 +61,20 @@ batches as more than tracks.timeout_s late: that payload fell behind its peers).
 of earlier runs (detection batches, peer batches, listener gaps) were Zenoh's send queue of 2
 batches losing fragmented DROP puts while the send thread waited for a CPU
 (payload.adapters.zenoh_bus ``TX_QUEUE_BATCHES``).
+
+**Those x2 figures are not the payload's real-time cost.** At x2 the 2 cores are oversubscribed (three
+payloads, the ground link, the emulator: ~2.4 cores asked for), and a payload short of CPU fuses
+before its peers' local batches are in: in the second run above payload1 fused all three UAVs in 4
+of 344 status samples, two UAVs in 273. A fusion of fewer UAVs costs less, so "share / K" under-
+states the cost. ``fused_all_uavs_share`` now says so (2026-12-23, every_samples 8):
+``--speedup 1 --sim-minutes 5``: every fusion of all three UAVs (share 1.0), payloads 0.32-0.34 of a
+core (160-169 ms a scan), RSS 217-220 -> 221-222 MB, dropped 0; the ground link 0.65 of a core,
+27.5 sim s behind at the emulator's end, drained in 16 s, RSS 292 -> 459 MB, p50/p99 latency
+44/58 s (its decision lag of ~23 message s and its queue). ``--speedup 1.25``: payloads 0.40-0.41
+(160-164 ms a scan), 2,939 of 3,567 fused batches processed, 262 sim s behind, dropped 4 (2
+detection batches, 2 listener gaps). Per scan (py-spy, x1): track-to-track fusion 64 % (covariance
+intersection 21 %, gating and assignment 33 %, the peers' id hints 15 %), the tracker 14 %,
+decoding and checking the peers' batches 9 %.
 """
 
 from __future__ import annotations
