@@ -1,0 +1,164 @@
+"""``python -m bench.town_hops``: how often the payload's tracks jump from one vehicle to another in the town.
+
+In process, no MAVLink nor Zenoh: the SITL town (sitl.traffic.scenarios.town, ``--vehicles`` ordinary
+drives, no weaver) for ``--duration`` s at 2 Hz, seen by ``--uavs`` UAVs, each detecting every vehicle
+with probability 0.9 plus Poisson clutter (5 a scan over the 2 km square), each detection with its own
+Gaussian ground-plane error ellipse (axes ~1.2 and ~0.7 ``--sigma``, the major axis within 0.3 rad of
+a direction fixed per UAV, 60 deg apart: different lines of sight). Each UAV runs the payload's
+tracker (payload.tracking.tracker) on its detections and its own track-to-track fusion
+(payload.tracking.track_fusion) over all the UAVs' local batches, with the other UAVs' fused tracks of
+the scan before as id hints, as the payloads do.
+
+A **clear hop** of a track (:func:`clear_hops`): at steps of ``STEP_SCANS`` scans (5 s), the truth
+vehicle nearest the track changes, the one it was nearest before is now over ``FAR_M`` away and the
+new one within ``NEAR_M``: the track followed one vehicle and now follows another. Rates are per
+track-minute (tracks over at least two steps), for UAV 1's local tracks and for its fused tracks.
+
+Measured (2026-12-23, defaults: 1,000 vehicles, 120 s, 3 UAVs; 4 min): clear hops per track-minute
+0.233 / 0.662 / 1.597 for UAV 1's local tracks at --sigma 1 / 2.5 / 5 m, and 0.233 / 0.639 / 1.705
+for its fused tracks: the tracker's association swaps vehicles, fusion keeps what it is given. The
+same measure on a real ``bench.load --speedup 1`` record against its town gave 1.7 for the fused
+tracks. The town's vehicles do not interact: some hops at low noise are vehicles driving through
+each other.
+
+Last line: one JSON object ``{"by_sigma": {"<sigma>": {"local_hops_per_track_min": .., ...}}, ...}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import defaultdict
+
+import numpy as np
+
+from payload import wire
+from payload.tracking.ids import TrackIdAllocator
+from payload.tracking.track_fusion import TrackFusion
+from payload.tracking.tracker import Tracker
+from sitl.traffic.scenarios import town
+
+T = 0.5  # scan interval, s
+STEP_SCANS = 10  # hops looked for every 5 s
+FAR_M = 15.0
+NEAR_M = 8.0
+PD = 0.9
+CLUTTER_PER_SCAN = 5.0
+
+
+def clear_hops(tracks: dict[int, dict[int, np.ndarray]], truth_pos: np.ndarray, step: int = STEP_SCANS,
+               far_m: float = FAR_M, near_m: float = NEAR_M) -> tuple[int, float]:
+    """Clear hops (module doc) of ``tracks`` ({track id: {scan k: (2,) position}}) against
+    ``truth_pos`` (K, N, 2) (a vehicle absent at scan k far away); returns (hops, track-minutes)."""
+    hops, minutes = 0, 0.0
+    for scans in tracks.values():
+        ks = sorted(scans)[::step]
+        if len(ks) < 2:
+            continue
+        before = None
+        for k in ks:
+            d = np.hypot(*(truth_pos[k] - scans[k]).T)
+            j = int(np.argmin(d))
+            if before is not None and j != before and d[before] > far_m and d[j] < near_m:
+                hops += 1
+            before = j
+        minutes += (ks[-1] - ks[0]) * T / 60.0
+    return hops, minutes
+
+
+def _ellipses(rng: np.random.Generator, k: int, sigma_m: float, centre_rad: float) -> np.ndarray:
+    """(k, 2, 2) error covariances: axes ~1.2 and ~0.7 sigma, the major one within 0.3 rad of centre."""
+    ang = rng.uniform(centre_rad - 0.3, centre_rad + 0.3, k)
+    s1, s2 = sigma_m * rng.uniform(1.0, 1.4, k), sigma_m * rng.uniform(0.5, 0.9, k)
+    c, s = np.cos(ang), np.sin(ang)
+    U = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+    D = np.zeros((k, 2, 2))
+    D[:, 0, 0], D[:, 1, 1] = s1**2, s2**2
+    return U @ D @ np.swapaxes(U, 1, 2)
+
+
+def detections(rng: np.random.Generator, pos: np.ndarray, sigma_m: float, centre_rad: float,
+               lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One scan's detections of the vehicles at ``pos`` (n, 2) and clutter in the box lo..hi: z, R."""
+    seen = pos[rng.random(pos.shape[0]) < PD]
+    R = _ellipses(rng, seen.shape[0], sigma_m, centre_rad)
+    z = seen + (np.linalg.cholesky(R) @ rng.standard_normal((seen.shape[0], 2, 1)))[:, :, 0]
+    nc = int(rng.poisson(CLUTTER_PER_SCAN))
+    zc = rng.uniform(lo, hi, size=(nc, 2))
+    Rc = _ellipses(rng, nc, sigma_m, centre_rad)
+    order = rng.permutation(seen.shape[0] + nc)
+    return np.concatenate([z, zc])[order], np.concatenate([R, Rc])[order]
+
+
+def run(n_vehicles: int, duration_s: float, sigma_m: float, n_uavs: int, seed: int) -> dict:
+    """Hop rates of UAV 1's local and fused tracks (module doc)."""
+    trs = list(town(seed, n_vehicles, duration_s=duration_s + 10.0, include_weaver=False))
+    t = np.arange(0.0, duration_s, T)
+    truth = np.stack([tr.state_at(t)[0][:, :2] for tr in trs], axis=1)  # (K, N, 2)
+    lo, hi = truth.reshape(-1, 2).min(axis=0), truth.reshape(-1, 2).max(axis=0)
+    uavs = list(range(1, n_uavs + 1))
+    rngs = {u: np.random.default_rng([seed, u, int(1000 * sigma_m)]) for u in uavs}
+    trackers = {u: Tracker(ids=TrackIdAllocator(uav_id=u, boot=0)) for u in uavs}
+    fusions = {u: TrackFusion() for u in uavs}
+    local: dict[int, dict[int, np.ndarray]] = defaultdict(dict)
+    fused: dict[int, dict[int, np.ndarray]] = defaultdict(dict)
+    hints: dict[int, wire.TrackBatch] = {}
+    for k, tk in enumerate(t.tolist()):
+        batches = {}
+        for u in uavs:
+            z, R = detections(rngs[u], truth[k], sigma_m, (u - 1) * np.pi / 3, lo, hi)
+            tr = trackers[u].step(tk, z, R)
+            batches[u] = wire.TrackBatch(uav_id=u, kind="local", t_s=tk, track_id=tr.track_id, state=tr.state,
+                                         covariance=tr.covariance)
+        out = {u: fusions[u].step(tk, batches, hints={v: h for v, h in hints.items() if v != u} or None)
+               for u in uavs}
+        hints = {u: wire.TrackBatch(uav_id=u, kind="fused", t_s=f.t_s, track_id=f.track_id, state=f.state,
+                                    covariance=f.covariance, age_s=np.maximum(f.t_s - f.since_s, 0.0))
+                 for u, f in out.items()}
+        for i, x in zip(batches[1].track_id.tolist(), batches[1].state, strict=True):
+            local[i][k] = x[[0, 3]]
+        for i, x in zip(out[1].track_id.tolist(), out[1].state, strict=True):
+            fused[i][k] = x[[0, 3]]
+    res: dict = {}
+    for name, tracks in (("local", local), ("fused", fused)):
+        h, m = clear_hops(tracks, truth)
+        res[f"{name}_hops_per_track_min"] = round(h / m, 3) if m > 0 else None
+        res[f"{name}_hops"], res[f"{name}_track_min"], res[f"{name}_ids"] = h, round(m, 1), len(tracks)
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.town_hops", description=__doc__.split("\n")[0])
+    ap.add_argument("--vehicles", type=int, default=1000)
+    ap.add_argument("--duration", type=float, default=120.0, help="seconds of traffic (default 120)")
+    ap.add_argument("--sigma", default="1,2.5,5", help="detection error scales, m, comma-separated")
+    ap.add_argument("--uavs", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    try:
+        sigmas = [float(s) for s in a.sigma.split(",")]
+    except ValueError:
+        print(f"bench.town_hops: --sigma={a.sigma!r}: expected numbers separated by commas", file=sys.stderr)
+        return 2
+    checks = (("--vehicles", a.vehicles, a.vehicles >= 1), ("--uavs", a.uavs, a.uavs >= 1),
+              ("--duration", a.duration, a.duration >= 2 * STEP_SCANS * T),
+              ("--sigma", a.sigma, all(s > 0 for s in sigmas)))
+    bad = [(n, v) for n, v, ok in checks if not ok]
+    if bad:
+        print(f"bench.town_hops: {bad[0][0]}={bad[0][1]!r}: out of range", file=sys.stderr)
+        return 2
+    by_sigma = {}
+    for s in sigmas:
+        print(f"town_hops: sigma {s:g} m: {a.vehicles} vehicles, {a.duration:g} s, {a.uavs} UAVs ...",
+              file=sys.stderr, flush=True)
+        by_sigma[f"{s:g}"] = r = run(a.vehicles, a.duration, s, a.uavs, a.seed)
+        print(f"  local {r['local_hops_per_track_min']} / fused {r['fused_hops_per_track_min']} clear hops "
+              f"per track-minute ({r['local_ids']} local ids, {r['fused_ids']} fused)", flush=True)
+    summary = {"by_sigma": by_sigma, "vehicles": a.vehicles, "duration_s": a.duration, "uavs": a.uavs}
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
