@@ -64,9 +64,9 @@ batches losing fragmented DROP puts while the send thread waited for a CPU
 
 **Those x2 figures are not the payload's real-time cost.** At x2 the 2 cores are oversubscribed (three
 payloads, the ground link, the emulator: ~2.4 cores asked for), and a payload short of CPU fuses
-before its peers' local batches are in: in the second run above payload1 fused all three UAVs in 4
-of 344 status samples, two UAVs in 273. A fusion of fewer UAVs costs less, so "share / K" under-
-states the cost. ``fused_all_uavs_share`` now says so (2026-12-23, every_samples 8):
+before its peers' local batches are in: in a third x2 run that day payload1's status lines showed
+all three UAVs fused in 4 of 344 samples, two UAVs in 273. A fusion of fewer UAVs costs less, so
+"share / K" understates the cost. ``fused_all_uavs_share`` now says so (2026-12-23, every_samples 8):
 ``--speedup 1 --sim-minutes 5``: every fusion of all three UAVs (share 1.0), payloads 0.32-0.34 of a
 core (160-169 ms a scan), RSS 217-220 -> 221-222 MB, dropped 0; the ground link 0.65 of a core,
 27.5 sim s behind at the emulator's end, drained in 16 s, RSS 292 -> 459 MB, p50/p99 latency
