@@ -324,8 +324,14 @@ class GroundLinkApp:
         if (not len(head.track_id) or self.t_latest_s is None
                 or t < self.t_latest_s - self.config.tracks.timeout_s):
             return None
+        return self._not_newer(head.track_id, t)
+
+    def _not_newer(self, track_ids: np.ndarray, t_s: float) -> np.ndarray:
+        """(n,) bool: an estimate at ``t_s`` of each of ``track_ids`` would not be after its open track's
+        newest one (a duplicate); False for a track not open."""
         tracks = self.tracks
-        return np.array([tid in tracks and t <= tracks[tid].last_t_s for tid in head.track_id.tolist()])
+        return np.array([tid in tracks and t_s <= tracks[tid].last_t_s for tid in track_ids.tolist()],
+                        dtype=bool)
 
     def on_batch(self, batch: wire.TrackBatch) -> None:
         """The tracks of one fused batch (module doc, steps 2-6)."""
@@ -397,8 +403,7 @@ class GroundLinkApp:
             self._behind = []
         self._behind.append(t)
         if len(self._behind) < CLOCK_RESET_BATCHES:
-            tracks = self.tracks
-            if all(tid in tracks and t <= tracks[tid].last_t_s for tid in batch.track_id.tolist()):
+            if self._not_newer(batch.track_id, t).all():
                 # a late UAV's picture of tracks others have given since: nothing in it is new
                 self.counters.batches += 1
                 self.counters.duplicates += len(batch.track_id)
