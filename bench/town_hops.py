@@ -37,6 +37,7 @@ from payload import wire
 from payload.tracking.ids import TrackIdAllocator
 from payload.tracking.track_fusion import TrackFusion
 from payload.tracking.tracker import Tracker
+from sitl.sensor_model import ground_error_covariances
 from sitl.traffic.scenarios import town
 
 T = 0.5  # scan interval, s
@@ -67,26 +68,15 @@ def clear_hops(tracks: dict[int, dict[int, np.ndarray]], truth_pos: np.ndarray, 
     return hops, minutes
 
 
-def _ellipses(rng: np.random.Generator, k: int, sigma_m: float, centre_rad: float) -> np.ndarray:
-    """(k, 2, 2) error covariances: axes ~1.2 and ~0.7 sigma, the major one within 0.3 rad of centre."""
-    ang = rng.uniform(centre_rad - 0.3, centre_rad + 0.3, k)
-    s1, s2 = sigma_m * rng.uniform(1.0, 1.4, k), sigma_m * rng.uniform(0.5, 0.9, k)
-    c, s = np.cos(ang), np.sin(ang)
-    U = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
-    D = np.zeros((k, 2, 2))
-    D[:, 0, 0], D[:, 1, 1] = s1**2, s2**2
-    return U @ D @ np.swapaxes(U, 1, 2)
-
-
 def detections(rng: np.random.Generator, pos: np.ndarray, sigma_m: float, centre_rad: float,
                lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One scan's detections of the vehicles at ``pos`` (n, 2) and clutter in the box lo..hi: z, R."""
     seen = pos[rng.random(pos.shape[0]) < PD]
-    R = _ellipses(rng, seen.shape[0], sigma_m, centre_rad)
+    R = ground_error_covariances(rng, seen.shape[0], sigma_m, (centre_rad - 0.3, centre_rad + 0.3))
     z = seen + (np.linalg.cholesky(R) @ rng.standard_normal((seen.shape[0], 2, 1)))[:, :, 0]
     nc = int(rng.poisson(CLUTTER_PER_SCAN))
     zc = rng.uniform(lo, hi, size=(nc, 2))
-    Rc = _ellipses(rng, nc, sigma_m, centre_rad)
+    Rc = ground_error_covariances(rng, nc, sigma_m, (centre_rad - 0.3, centre_rad + 0.3))
     order = rng.permutation(seen.shape[0] + nc)
     return np.concatenate([z, zc])[order], np.concatenate([R, Rc])[order]
 

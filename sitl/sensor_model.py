@@ -266,3 +266,19 @@ def _clutter(sensor_pos: np.ndarray, C: np.ndarray, model: SensorModel, rng: np.
     r, az, el = enu_to_sensor_spherical(pts, sensor_pos, C) if n else (np.zeros(0),) * 3
     ok = model.in_view(r, az, el)
     return r[ok], az[ok], el[ok], pts[ok]
+
+
+def ground_error_covariances(rng: np.random.Generator, k: int, sigma_m: float,
+                             orientation_rad: tuple[float, float] = (0.0, math.pi)) -> np.ndarray:
+    """(k, 2, 2) ground-plane error covariances for detections given as positions (in-process tests and
+    benchmarks that skip the spherical sensor): ellipses of axes ~1.2 sigma and ~0.7 sigma
+    (uniform in [1, 1.4] and [0.5, 0.9] sigma), the major axis at a uniform angle in
+    ``orientation_rad``; ``U diag(s1^2, s2^2) U^T``."""
+    ang = rng.uniform(*orientation_rad, k)
+    s1 = sigma_m * rng.uniform(1.0, 1.4, k)
+    s2 = sigma_m * rng.uniform(0.5, 0.9, k)
+    c, s = np.cos(ang), np.sin(ang)
+    U = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+    D = np.zeros((k, 2, 2))
+    D[:, 0, 0], D[:, 1, 1] = s1**2, s2**2
+    return U @ D @ np.swapaxes(U, 1, 2)

@@ -18,6 +18,7 @@ from payload.tracking.tracker import (
     initial_covariance_full,
     initial_state_uneven,
 )
+from sitl.sensor_model import ground_error_covariances
 
 # ----------------------------------------------------------------------------- a seeded traffic scene
 
@@ -31,21 +32,6 @@ class Scene:
     truth_id: list[np.ndarray]  # (n_present,) per scan
     z: list[np.ndarray]  # (k, 2) detections (targets first, then clutter), shuffled
     R: list[np.ndarray]  # (k, 2, 2)
-
-
-def random_covariances(
-    rng: np.random.Generator, k: int, sigma_m: float, orientation_rad: tuple[float, float] = (0.0, np.pi)
-) -> np.ndarray:
-    """(k, 2, 2) ground-plane covariances: ellipses of axes ~1.2 sigma and ~0.7 sigma, the major axis
-    at a uniform angle in ``orientation_rad``."""
-    ang = rng.uniform(*orientation_rad, k)
-    s1 = sigma_m * rng.uniform(1.0, 1.4, k)
-    s2 = sigma_m * rng.uniform(0.5, 0.9, k)
-    c, s = np.cos(ang), np.sin(ang)
-    U = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
-    D = np.zeros((k, 2, 2))
-    D[:, 0, 0], D[:, 1, 1] = s1**2, s2**2
-    return U @ D @ np.swapaxes(U, 1, 2)
 
 
 @dataclass
@@ -101,11 +87,11 @@ def detect(
     scene = Scene([], [], [], [], [])
     for t, pos, ids in zip(truth.t_s, truth.pos, truth.ids, strict=True):
         det = rng.random(ids.size) < pd
-        R = random_covariances(rng, int(det.sum()), sigma_m, orientation_rad)
+        R = ground_error_covariances(rng, int(det.sum()), sigma_m, orientation_rad)
         z = pos[det] + (np.linalg.cholesky(R) @ rng.standard_normal((R.shape[0], 2, 1)))[:, :, 0]
         nc = rng.poisson(clutter_per_scan)
         zc = rng.uniform(0, area_m, (nc, 2))
-        Rc = random_covariances(rng, nc, sigma_m, orientation_rad)
+        Rc = ground_error_covariances(rng, nc, sigma_m, orientation_rad)
         z, R = np.concatenate([z, zc]), np.concatenate([R, Rc])
         perm = rng.permutation(z.shape[0])
         scene.t_s.append(t)
@@ -235,7 +221,7 @@ def test_three_point_covariance_is_the_covariance_of_the_initial_state():
     # Uneven spacing, three different correlated measurement covariances: Monte Carlo agrees with P(0).
     rng = np.random.default_rng(1)
     t3 = np.array([[0.0, 0.4, 1.1]])
-    R3 = random_covariances(rng, 3, 6.0)[None]
+    R3 = ground_error_covariances(rng, 3, 6.0)[None]
     P0 = initial_covariance_full(R3, t3)[0]
     m = 40_000
     noise = np.einsum("kij,mkj->mki", np.linalg.cholesky(R3[0]), rng.standard_normal((m, 3, 2)))
