@@ -19,8 +19,8 @@ What is measured:
   the emulator's shares are given too.
 - **Fusion completeness**: of each payload's fusions over the measured interval, the share that
   fused all UAVs' batches (its status line's ``fused_uavs`` counts; ``fused_all_uavs_share``: the
-  smallest). A payload short of CPU fuses before its peers' batches are in, and a fusion of fewer
-  UAVs costs less: its CPU share is only the payload's cost when this share is near 1.
+  smallest). A payload short of CPU fuses before its peers' batches are in: its picture is then not
+  the swarm's, whatever its CPU share.
 - **Memory**: VmRSS (``/proc/PID/status``) of each payload at the end of the warm-up and at the end;
   ``rss_mb_start`` / ``rss_mb_end`` are the largest over the payloads.
 - **Alert latency**, per alert heard on Zenoh (the ground link's structured Alert, ``t_s`` = the
@@ -53,8 +53,8 @@ MB). The ground link does not keep up with 3 x 1,000 tracks at 2 Hz x 2 (it proc
 Dropped: 4 (3 peer batches, 1 listener gap); earlier runs on a busier machine dropped scans for
 want of a pose and peer batches after multi-second stalls of a payload's loop.
 
-2026-12-23 (defaults, nothing else running): payloads 0.43-0.45 of a core at x2 (0.21-0.23 per
-real-time second, 106-113 ms a scan), RSS 223-224 -> 223-226 MB; the ground link 0.43 of a core,
+2026-12-23 (defaults, nothing else running): payloads 0.43-0.45 of a core at x2 (106-113 ms a
+scan; not half the real-time cost, below), RSS 223-224 -> 223-226 MB; the ground link 0.43 of a core,
 2,149 of 3,558 fused batches processed, RSS 273 -> 964 MB, p99 latency 251 s; dropped 0. A second
 run: payloads 0.41-0.46, RSS 222-236 -> 221-229 MB, dropped 15 (the ground link refused UAV 3's fused
 batches as more than tracks.timeout_s late: that payload fell behind its peers). The drops
@@ -62,17 +62,18 @@ of earlier runs (detection batches, peer batches, listener gaps) were Zenoh's se
 batches losing fragmented DROP puts while the send thread waited for a CPU
 (payload.adapters.zenoh_bus ``TX_QUEUE_BATCHES``).
 
-**Those x2 figures are not the payload's real-time cost.** At x2 the 2 cores are oversubscribed (three
-payloads, the ground link, the emulator: ~2.4 cores asked for), and a payload short of CPU fuses
-before its peers' local batches are in: in a third x2 run that day payload1's status lines showed
-all three UAVs fused in 4 of 344 samples, two UAVs in 273. A fusion of fewer UAVs costs less, so
-"share / K" understates the cost. ``fused_all_uavs_share`` now says so (2026-12-23, every_samples 8):
-``--speedup 1 --sim-minutes 5``: every fusion of all three UAVs (share 1.0), payloads 0.32-0.34 of a
-core (160-169 ms a scan), RSS 217-220 -> 221-222 MB, dropped 0; the ground link 0.65 of a core,
-27.5 sim s behind at the emulator's end, drained in 16 s, RSS 292 -> 459 MB, p50/p99 latency
-44/58 s (its decision lag of ~23 message s and its queue). ``--speedup 1.25``: payloads 0.40-0.41
-(160-164 ms a scan), 2,939 of 3,567 fused batches processed, 262 sim s behind, dropped 4 (2
-detection batches, 2 listener gaps). Per scan (py-spy, x1): track-to-track fusion 64 % (covariance
+**Those x2 figures are not the payload's real-time cost.** Measured at x1 (2026-12-23, every_samples
+8, ``--speedup 1 --sim-minutes 5``): payloads 0.32-0.34 of a core (160-169 ms a scan), every fusion of
+all three UAVs, RSS 217-220 -> 221-222 MB, dropped 0; the ground link 0.65 of a core, 27.5 sim s
+behind at the emulator's end, drained in 16 s, RSS 292 -> 459 MB, p50/p99 latency 44/58 s (its
+decision lag of ~23 message s and its queue). ``--speedup 1.25``: payloads 0.40-0.41 (160-164 ms a
+scan), 2,939 of 3,567 fused batches processed, 262 sim s behind, dropped 4 (2 detection batches, 2
+listener gaps). At x2 the processes ask for more than the 2 cores (at x1 they take ~1.8: three
+payloads, the ground link, the emulator's 0.15) and payloads fuse before their peers' batches are
+in (all three UAVs in 1-80 % of a payload's status samples in three x2 runs), but that is not why a
+scan cost 101-113 ms there: it did so whether a payload fused all three in 80 % of its samples or in
+1 %. What makes a scan dearer at x1 than at x2 is not known yet (work paced by the wall clock rather
+than by the scans would do it). Per scan (py-spy, x1): track-to-track fusion 64 % (covariance
 intersection 21 %, gating and assignment 33 %, the peers' id hints 15 %), the tracker 14 %,
 decoding and checking the peers' batches 9 %.
 """
