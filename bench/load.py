@@ -14,9 +14,10 @@ What is measured:
 - **CPU** of each payload as a share of one core: (utime + stime) from ``/proc/PID/stat`` over the
   measured interval (from the end of the warm-up, ``--warmup-s`` sim seconds after the first
   detection, to the emulator's end) divided by the wall time of that interval. At a speed-up K the
-  payload does K seconds of sim work a wall second, so ``payload_cpu_share`` (the largest, as run) is
-  also given per real-time second, ``payload_cpu_share_realtime`` = share / K. The ground link's and
-  the emulator's shares are given too.
+  payload does K seconds of sim work a wall second; ``payload_cpu_share`` (the largest, as run) is
+  also given divided by K, ``payload_cpu_share_realtime``, which is not the cost at real time: 0.225
+  at x2 against 0.338 measured at x1 (2026-12-23, below). Measure with ``--speedup 1`` for that. The
+  ground link's and the emulator's shares are given too.
 - **Fusion completeness**: of each payload's fusions over the measured interval, the share that
   fused all UAVs' batches (its status line's ``fused_uavs`` counts; ``fused_all_uavs_share``: the
   smallest). A payload short of CPU fuses before its peers' batches are in: its picture is then not
@@ -45,7 +46,7 @@ Progress goes to stderr; a table and, last, one JSON object to stdout.
 
 Measured (2026-12-13, 2 cores shared with other work, load average 4-18; ``--vehicles 1000
 --sim-minutes 10 --speedup 2``; figures of each run in the issue-7 report): each payload 0.38 of a
-core at x2, i.e. 0.19 per real-time second (94-96 ms of CPU per 1,000-vehicle scan; 54 ms at the
+core at x2, 0.19 as share / K (94-96 ms of CPU per 1,000-vehicle scan; 54 ms at the
 start of the day, before the fusion's tenure and hint changes and the pinned mmap threshold); RSS
 227-233 MB after the warm-up, 226 MB at the end (before payload.adapters.heap: 224-229 -> 241-270
 MB). The ground link does not keep up with 3 x 1,000 tracks at 2 Hz x 2 (it processed 1,194 of
