@@ -68,6 +68,7 @@ from groundlink.chain import Decided, LiveConfig, LiveTrack, live_flushes, live_
 from groundlink.config import Config, ConfigError, load_config
 from groundlink.record import Record
 from payload import keys, wire
+from payload.adapters.blas_threads import limit_blas_threads
 from payload.adapters.sd_notify import Notifier
 from payload.adapters.service_pace import ServicePace
 from payload.adapters.zenoh_bus import PLAIN_WARNING, Bus
@@ -194,6 +195,7 @@ class GroundLinkApp:
         """Open the record, the MAVLink links, the bus and the subscription; send what a previous run
         wrote but never sent; then READY."""
         cfg = self.config
+        self.log.info("%s", limit_blas_threads())  # no spinning BLAS pool (payload.adapters.blas_threads)
         self.record = Record(cfg.record.path, decimate_s=cfg.record.decimate_s, note=f"pid {os.getpid()}")
         self.mavlink = MavlinkOut(cfg.mavlink.out_config()).start()
         senders: list[Any] = [self.mavlink]

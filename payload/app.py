@@ -52,6 +52,7 @@ import numpy as np
 
 from payload import keys, wire
 from payload.adapters import heap
+from payload.adapters.blas_threads import limit_blas_threads
 from payload.adapters.boot_counter import next_boot
 from payload.adapters.mavlink_link import MavlinkLink, MavlinkLinkConfig
 from payload.adapters.sd_notify import Notifier
@@ -259,6 +260,7 @@ class PayloadApp:
     def _start(self) -> None:
         cfg = self.config
         heap.fix_mmap_threshold()  # big buffers go back to the system when freed (payload.adapters.heap)
+        self.log.info("%s", limit_blas_threads())  # no spinning BLAS pool (payload.adapters.blas_threads)
         self.boot, note = next_boot(cfg.state_path)
         self.log.info("track ids: uav %d, %s", self.uav_id, note)
         self.tracker = Tracker(cfg.tracker, TrackIdAllocator(self.uav_id, self.boot))

@@ -349,8 +349,10 @@ def run_config_from_args(args: argparse.Namespace):
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from payload.adapters.blas_threads import limit_blas_threads
     from sitl.run import Run
 
+    logging.getLogger("sitl").info("%s", limit_blas_threads())  # no spinning BLAS pool
     try:
         config = run_config_from_args(args)
         run = Run(config)
