@@ -4,10 +4,14 @@ Three stages, each vectorised over all tracks and measurements (no Python loop o
 
 1. **Coarse spatial pre-gate** (:func:`candidate_pairs`). ``d^2 = nu^T S^-1 nu >= |nu|^2 / lambda_max(S)``
    and ``lambda_max(S) <= lambda_max(H P H^T) + lambda_max(R)``, so a pair farther apart than
-   ``sqrt(gamma (lambda_max(HPH^T)_i + lambda_max(R)_j))`` cannot pass the gate: a k-d tree
-   (``scipy.spatial.cKDTree``) over the measurements finds the pairs within a bounding radius, a cheap
-   Euclidean test drops most of the rest, and only the survivors get a Mahalanobis distance. Small
-   problems skip the tree and test all n x k pairs at once.
+   ``sqrt(gamma (lambda_max(HPH^T)_i + lambda_max(R)_j))`` cannot pass the gate. A uniform grid of
+   cells as wide as the largest such radius B holds every measurement; a track's partners lie in the
+   3 x 3 cells around its own, found for all tracks at once by sorting the measurements by cell and
+   one ``searchsorted`` per row of three cells (no Python loop); a cheap Euclidean test drops most of
+   the candidates and only the survivors get a Mahalanobis distance. When one wide radius would make
+   the cells hold too many candidates (more than ``GRID_CANDIDATES_PER_ITEM`` per track and
+   measurement), a k-d tree (``scipy.spatial.cKDTree``) with each track's own radius is used instead.
+   Small problems test all n x k pairs at once.
 2. **Chi-square gate** (:func:`gate`): ``d^2 = nu^T S^-1 nu <= gamma`` with ``S = H P H^T + R`` and
    ``gamma`` the chi-square quantile of 2 degrees of freedom (:func:`gate_threshold`;
    Bar-Shalom, Li, Kirubarajan 2001, Sec. 5.4.3; Blackman & Popoli 1999, Sec. 6.3).
@@ -50,7 +54,10 @@ __all__ = [
 ]
 
 POSITION_INDEX = (0, 3)  # x, y in the state [x, vx, ax, y, vy, ay]
-DENSE_PAIR_LIMIT = 20_000  # below n * k pairs, test all pairs without a k-d tree
+DENSE_PAIR_LIMIT = 20_000  # below n * k pairs, test all pairs without a grid or a k-d tree
+GRID_CANDIDATES_PER_ITEM = 16  # above this many grid candidates per track and measurement: the k-d tree
+GRID_MAX_CELLS = 2**24  # cells along an axis at most (else the k-d tree)
+_ROW_OFFSETS = np.array([-1, 0, 1])  # the rows of cells around a track's (module doc, stage 1)
 _SMALL = 4  # components of at most 4 tracks and 4 measurements are solved by enumeration, all at once
 
 
@@ -127,19 +134,64 @@ def candidate_pairs(
         d2 = np.sum((track_pos[:, None, :] - meas_pos[None, :, :]) ** 2, axis=-1)
         ti, mj = np.nonzero(d2 <= track_radius[:, None] ** 2 + meas_radius[None, :] ** 2)
         return ti.astype(np.int64), mj.astype(np.int64)
-    # Bounding ball per track: sqrt(r^2 + s^2) <= sqrt(r^2 + s_max^2); then the exact per-pair test.
+    pairs = _grid_candidates(track_pos, track_radius, meas_pos, meas_radius)
+    if pairs is None:
+        pairs = _tree_candidates(track_pos, track_radius, meas_pos, meas_radius)
+    ti, mj = pairs
+    d2 = np.sum((track_pos[ti] - meas_pos[mj]) ** 2, axis=-1)
+    keep = d2 <= track_radius[ti] ** 2 + meas_radius[mj] ** 2
+    ti, mj = ti[keep], mj[keep]
+    order = np.lexsort((mj, ti))
+    return ti[order], mj[order]
+
+
+def _grid_candidates(
+    track_pos: np.ndarray, track_radius: np.ndarray, meas_pos: np.ndarray, meas_radius: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Every (track, measurement) in adjacent cells of a grid of width ``B = sqrt(r_max^2 + s_max^2)``
+    (module doc, stage 1): a superset of the pairs within ``sqrt(r_i^2 + s_j^2) <= B``. None when the
+    cells would hold more than ``GRID_CANDIDATES_PER_ITEM`` candidates per item, or the grid more than
+    ``GRID_MAX_CELLS`` along an axis."""
+    n, k = track_pos.shape[0], meas_pos.shape[0]
+    width = float(np.sqrt(np.max(track_radius) ** 2 + np.max(meas_radius) ** 2))
+    if not width > 0.0:
+        return None
+    low = np.minimum(track_pos.min(axis=0), meas_pos.min(axis=0))
+    high = np.maximum(track_pos.max(axis=0), meas_pos.max(axis=0))
+    if float(np.max(high - low)) / width > GRID_MAX_CELLS:  # cell keys must fit an int64
+        return None
+    m_cell = np.floor((meas_pos - low) / width).astype(np.int64)
+    t_cell = np.floor((track_pos - low) / width).astype(np.int64)
+    cols = int(max(m_cell[:, 0].max(), t_cell[:, 0].max())) + 3  # a margin column on either side
+    m_key = (m_cell[:, 1] + 1) * cols + m_cell[:, 0] + 1
+    by_key = np.argsort(m_key, kind="stable")
+    sorted_key = m_key[by_key]
+    # the three cells of a row around a track are consecutive keys: one range [first, first + 3) a row
+    first = ((t_cell[:, 1] + 1) * cols + t_cell[:, 0])[:, None] + cols * _ROW_OFFSETS[None, :]
+    start = np.searchsorted(sorted_key, first.ravel(), side="left")
+    count = np.searchsorted(sorted_key, first.ravel() + 3, side="left") - start
+    total = int(count.sum())
+    if total > GRID_CANDIDATES_PER_ITEM * (n + k):
+        return None
+    ti = np.repeat(np.repeat(np.arange(n, dtype=np.int64), _ROW_OFFSETS.size), count)
+    offset = np.repeat(start - (np.cumsum(count) - count), count)  # position in range = index - offset
+    mj = by_key[offset + np.arange(total, dtype=np.int64)]
+    return ti, mj
+
+
+def _tree_candidates(
+    track_pos: np.ndarray, track_radius: np.ndarray, meas_pos: np.ndarray, meas_radius: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every (track, measurement) within ``sqrt(r_i^2 + s_max^2)`` of each other: a k-d tree's ball
+    query with each track's own bounding radius (module doc, stage 1)."""
+    n = track_pos.shape[0]
     tree = cKDTree(meas_pos)
     s_max2 = float(np.max(meas_radius)) ** 2
     lists = tree.query_ball_point(track_pos, np.sqrt(track_radius**2 + s_max2), return_sorted=False)
     counts = np.fromiter((len(a) for a in lists), dtype=np.int64, count=n)
     total = int(counts.sum())
     mj = np.fromiter(itertools.chain.from_iterable(lists), dtype=np.int64, count=total)
-    ti = np.repeat(np.arange(n, dtype=np.int64), counts)
-    d2 = np.sum((track_pos[ti] - meas_pos[mj]) ** 2, axis=-1)
-    keep = d2 <= track_radius[ti] ** 2 + meas_radius[mj] ** 2
-    ti, mj = ti[keep], mj[keep]
-    order = np.lexsort((mj, ti))
-    return ti[order], mj[order]
+    return np.repeat(np.arange(n, dtype=np.int64), counts), mj
 
 
 @dataclass(frozen=True)

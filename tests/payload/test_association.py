@@ -9,6 +9,8 @@ import pytest
 from scipy.stats import chi2
 
 from payload.tracking.association import (
+    DENSE_PAIR_LIMIT,
+    _grid_candidates,
     assign,
     associate,
     candidate_pairs,
@@ -48,13 +50,33 @@ def test_closed_forms_match_numpy():
     np.testing.assert_array_equal(position_covariances(P), P[:, [0, 3]][:, :, [0, 3]])
 
 
-@pytest.mark.parametrize("n,k", [(30, 40), (400, 500)])  # the dense path and the k-d tree path
-def test_candidate_pairs_equal_brute_force(n, k):
+def _pairs_scene(n: int, k: int, scene: str) -> tuple[np.ndarray, ...]:
     rng = np.random.default_rng(n)
     tp = rng.uniform(0, 1000, (n, 2))
     zp = rng.uniform(0, 1000, (k, 2))
     r = rng.uniform(0, 40, n)
     s = rng.uniform(0, 40, k)
+    if scene == "clustered":  # most measurements in a few cells, on cell borders too
+        zp[: k // 2] = np.round(rng.normal(500, 30, (k // 2, 2)) / 40) * 40
+    elif scene == "one_wide":  # one track's radius makes the grid's cells hold everything
+        r[0] = 2000.0
+    elif scene == "far_apart":  # a grid too fine for the extent: cell keys would overflow
+        tp[0] = (1e12, -1e12)
+        r[:] = 1e-3
+    return tp, r, zp, s
+
+
+@pytest.mark.parametrize("n,k,scene", [
+    (30, 40, "uniform"),  # all pairs at once
+    (400, 500, "uniform"),  # the grid
+    (400, 500, "clustered"),  # the grid
+    (400, 500, "one_wide"),  # the k-d tree: too many grid candidates
+    (400, 500, "far_apart"),  # the k-d tree: too many cells
+])
+def test_candidate_pairs_equal_brute_force(n, k, scene):
+    tp, r, zp, s = _pairs_scene(n, k, scene)
+    if n * k > DENSE_PAIR_LIMIT:  # the path the case is for
+        assert (_grid_candidates(tp, r, zp, s) is None) == (scene in ("one_wide", "far_apart"))
     ti, mj = candidate_pairs(tp, r, zp, s)
     d2 = np.sum((tp[:, None] - zp[None]) ** 2, axis=-1)
     bt, bm = np.nonzero(d2 <= r[:, None] ** 2 + s[None] ** 2)
