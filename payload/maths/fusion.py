@@ -128,26 +128,30 @@ def covariance_intersection_pairs(
     xb, Pb, Lb = _check_estimates(xb, Pb, "xb", "Pb")
     if xa.shape != xb.shape:
         raise ValueError(f"xa has shape {xa.shape} and xb {xb.shape}: expected the same (n, d)")
-    Y = np.linalg.solve(La, Lb)  # La^-1 Lb, so L^T Pa^-1 L = Y^T Y with L = Lb
+    Y = _solve_lower(La, Lb)  # La^-1 Lb, so L^T Pa^-1 L = Y^T Y with L = Lb
     lam, V = np.linalg.eigh(_symmetrise(np.swapaxes(Y, -1, -2) @ Y))
     lam = np.maximum(lam, np.finfo(float).tiny)  # Pa^-1 is positive definite: lam > 0
     W = Lb @ V  # (n, d, d); P(omega) = W diag(1 / (1 + omega (lam - 1))) W^T
     c = np.sum(W * W, axis=-2)  # (n, d) squared column norms
     g = lam - 1.0
+    # the slope is -sum(num / den^power) with den = 1 + omega g: num = c g, power 2 (trace), or g, 1 (det)
+    num, power = (c * g, 2) if criterion == "trace" else (g, 1)
 
     def slope(omega: np.ndarray) -> np.ndarray:
-        den = 1.0 + omega[:, None] * g
-        if criterion == "trace":
-            return -np.sum(c * g / den**2, axis=-1)
-        return -np.sum(g / den, axis=-1)
+        den = omega[:, None] * g
+        den += 1.0
+        if power == 2:
+            np.square(den, out=den)
+        np.divide(num, den, out=den)
+        return -den.sum(axis=-1)
 
     lo, hi = np.zeros(xa.shape[0]), np.ones(xa.shape[0])
     s0, s1 = slope(lo), slope(hi)
     for _ in range(_BISECTION_STEPS):
         mid = 0.5 * (lo + hi)
         up = slope(mid) > 0.0
-        hi = np.where(up, mid, hi)
-        lo = np.where(up, lo, mid)
+        hi[up] = mid[up]
+        lo[~up] = mid[~up]
     # Slope >= 0 at 0: omega = 0; <= 0 at 1: omega = 1; both (equal informations): any omega, take 1/2.
     omega = np.where(s0 >= 0.0, 0.0, np.where(s1 <= 0.0, 1.0, 0.5 * (lo + hi)))
     omega = np.where((s0 >= 0.0) & (s1 <= 0.0), 0.5, omega)
@@ -156,8 +160,8 @@ def covariance_intersection_pairs(
     P = (W / den[:, None, :]) @ np.swapaxes(W, -1, -2)
     # Mean in the diagonalising coordinates: alpha = W^-1 a, beta = W^-1 b (W^-1 = V^T Lb^-1).
     Vt = np.swapaxes(V, -1, -2)
-    alpha = (Vt @ np.linalg.solve(Lb, xa[:, :, None]))[:, :, 0]
-    beta = (Vt @ np.linalg.solve(Lb, xb[:, :, None]))[:, :, 0]
+    alpha = (Vt @ _solve_lower(Lb, xa[:, :, None]))[:, :, 0]
+    beta = (Vt @ _solve_lower(Lb, xb[:, :, None]))[:, :, 0]
     u = (omega[:, None] * lam * alpha + (1.0 - omega[:, None]) * beta) / den
     x = (W @ u[:, :, None])[:, :, 0]
     return CIResult(x, _symmetrise(P), omega)
@@ -194,6 +198,19 @@ def _simplex_weights(covs: np.ndarray, criterion: str) -> np.ndarray:
     )
     w = np.clip(res.x, 0.0, 1.0)
     return w / w.sum()
+
+
+def _solve_lower(L: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``Y = L^-1 B`` for lower triangular (n, d, d) ``L`` and (n, d, k) ``B``: forward substitution,
+    ``y_i = (b_i - sum_{j<i} L_ij y_j) / L_ii`` row by row, vectorised over n (numpy's batched
+    ``solve`` factorises every L again by LU: 2.5-4 times slower for d = 6)."""
+    Y = np.empty(B.shape)
+    for i in range(L.shape[-1]):
+        row = B[:, i, :]
+        if i:
+            row = row - (L[:, i:i + 1, :i] @ Y[:, :i, :])[:, 0, :]
+        Y[:, i, :] = row / L[:, i, i, None]
+    return Y
 
 
 def _cho_inverse(L: np.ndarray) -> np.ndarray:
