@@ -83,6 +83,8 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from payload.maths.fusion import CRITERIA, covariance_intersection, covariance_intersection_pairs
 from payload.maths.kalman import kalman_predict
@@ -251,6 +253,7 @@ class TrackFusion:
         m_cluster: list[np.ndarray] = []
         m_uav: list[np.ndarray] = []
         m_id: list[np.ndarray] = []
+        m_foreign: list[np.ndarray] = []  # the member carries a remembered label not its own id
         c_prev = np.empty(0, np.uint64)  # previous label of each cluster's first member
         c_known = np.empty(0, bool)  # ... if it had one
         for u in active:
@@ -258,6 +261,7 @@ class TrackFusion:
             if ids.size == 0:
                 continue
             prev, known = self._previous_labels(u, ids)
+            foreign = known & (prev != ids)
             nc = cx.shape[0]
             if nc:
                 g = gate(cx[:, _POS], position_covariances(cP), x[:, _POS], position_covariances(P),
@@ -274,6 +278,7 @@ class TrackFusion:
                     m_cluster.append(ci)
                     m_uav.append(np.full(ci.size, u))
                     m_id.append(ids[tj])
+                    m_foreign.append(foreign[tj])
                 new = a.unmatched_measurements
             else:
                 new = np.arange(ids.size)
@@ -284,13 +289,16 @@ class TrackFusion:
             m_cluster.append(np.arange(nc, nc + new.size))
             m_uav.append(np.full(new.size, u))
             m_id.append(ids[new])
+            m_foreign.append(foreign[new])
 
         if m_cluster:
             mc = np.concatenate(m_cluster)
             mu = np.concatenate(m_uav).astype(np.int64)
             mi = np.concatenate(m_id).astype(np.uint64)
+            mf = np.concatenate(m_foreign)
         else:
             mc, mu, mi = np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, np.uint64)
+            mf = np.empty(0, bool)
         order = np.lexsort((mu, mc))
         mc, mu, mi = mc[order], mu[order], mi[order]
         n_clusters = cx.shape[0]
@@ -299,7 +307,8 @@ class TrackFusion:
 
         # 4-5. global ids, with the peers' fused ids as hints
         births = self._births(active, batches, tracks_by_uav)
-        cluster_hints = self._match_hints(t_s, cx, cP, hinted, hints)
+        may_take_hints = np.bincount(mc, weights=mf, minlength=n_clusters) == 0  # module doc, step 5
+        cluster_hints = self._match_hints(t_s, cx, cP, hinted, hints, may_take_hints)
         labels, tenure = self._assign_labels(n_clusters, mc, mu, mi, t_s, births, cluster_hints)
         rank = np.argsort(labels, kind="stable")
         inv = np.empty(n_clusters, np.int64)
@@ -423,14 +432,19 @@ class TrackFusion:
 
     def _match_hints(
         self, t_s: float, cx: np.ndarray, cP: np.ndarray, hinted: dict,
-        hints: Mapping[int, TrackSource] | None,
+        hints: Mapping[int, TrackSource] | None, may_take: np.ndarray,
     ) -> list[list[tuple[int, float]]]:
         """Per cluster, the ``(global id, tenure)`` of the peers' fused tracks it is paired with: each
         peer's fused batch (recent, predicted to ``t_s``) against the clusters ``cx`` (n, 6), ``cP``
-        (n, 6, 6) by global nearest neighbour in the association gate (module doc, step 5)."""
+        (n, 6, 6) by global nearest neighbour in the association gate (module doc, step 5).
+
+        Only the clusters that ``may_take`` (n,) hints use them, so only the gated graph's connected
+        components holding such a cluster are assigned (the assignment of a component does not
+        depend on the others: the same pairs as assigning all); the lists of the other clusters, not
+        used, are empty or hold what their component gave."""
         c = self.config
         out: list[list[tuple[int, float]]] = [[] for _ in range(cx.shape[0])]
-        if not cx.shape[0]:
+        if not cx.shape[0] or not may_take.any():
             return out
         for u in sorted(hinted):
             tb, ids, x, P = hinted[u]
@@ -442,7 +456,9 @@ class TrackFusion:
                 F, Q = self._fq(dt)
                 x, P = kalman_predict(x, P, F, Q)
             g = gate(cx[:, _POS], position_covariances(cP), x[:, _POS], position_covariances(P), self._gate)
-            a = assign(cx.shape[0], ids.size, g.track_idx, g.meas_idx, g.d2, miss_cost=self._gate)
+            keep = _in_components_of(cx.shape[0], ids.size, g.track_idx, g.meas_idx, may_take)
+            a = assign(cx.shape[0], ids.size, g.track_idx[keep], g.meas_idx[keep], g.d2[keep],
+                       miss_cost=self._gate)
             for ci, tj in zip(a.track_idx.tolist(), a.meas_idx.tolist(), strict=True):
                 out[ci].append((int(ids[tj]), tb - float(age[tj])))
         return out
@@ -458,7 +474,7 @@ class TrackFusion:
         for cl, u, i in zip(mc.tolist(), mu.tolist(), mi.tolist(), strict=True):
             members[cl].append((u, i))  # sorted by uav within a cluster (mc, mu order)
         where = {i: cl for cl, ms in enumerate(members) for _, i in ms}  # local id -> its cluster
-        born = {i: float(births[i]) for ms in members for _, i in ms}  # its birth, alike on all UAVs
+        born = births  # a member's birth, alike on all UAVs (every active track is a member)
         label: list[int | None] = [None] * n
         taken: set[int] = set()
         # each cluster's candidates: a label its members carry that is inherited (originator in no
@@ -502,7 +518,9 @@ class TrackFusion:
         # t_s - age_s, within rounding of the originator's birth)
         for cl in sorted(range(n), key=lambda c: members[c][0]):
             cs = cands[cl] - taken
-            if cs:
+            if len(cs) == 1:
+                label[cl] = next(iter(cs))
+            elif cs:
                 label[cl] = min(cs, key=lambda lab: (round(tenure(lab), 6), lab))
             else:  # every label it carries went to a cluster that carried it longer: its smallest member
                 label[cl] = members[cl][0][1]
@@ -521,6 +539,19 @@ class TrackFusion:
         for lab in [lab for lab, (_, used) in since.items() if used < t_s - LABEL_GAP_S]:
             del since[lab]
         return np.array(label, dtype=np.uint64), held
+
+
+def _in_components_of(n_rows: int, n_cols: int, rows: np.ndarray, cols: np.ndarray,
+                      chosen: np.ndarray) -> np.ndarray:
+    """(p,) which pairs ``(rows, cols)`` of a bipartite graph lie in a connected component holding a
+    ``chosen`` (n_rows,) row."""
+    if not rows.size or chosen[rows].all():
+        return np.ones(rows.size, bool)
+    graph = coo_matrix((np.ones(rows.size), (rows, cols + n_rows)), shape=(n_rows + n_cols,) * 2)
+    _, label = connected_components(graph, directed=False)
+    wanted = np.zeros(label.max() + 1, bool)
+    wanted[label[:n_rows][chosen]] = True
+    return wanted[label[rows]]
 
 
 def _ages(batch: object, ids: np.ndarray) -> np.ndarray:

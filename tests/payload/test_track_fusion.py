@@ -543,3 +543,39 @@ def test_a_namer_restarted_with_no_memory_agrees_with_its_peer_through_hints(hin
             assert agree <= len(both) // 4, s
     kept = sum(two.matches[69].get(v) == before[v] for v in named_by_1)
     assert kept >= len(named_by_1) - 3  # the survivor keeps the inherited ids either way
+
+
+def test_hints_matched_only_in_components_of_clusters_that_may_take_them_are_the_same():
+    """_match_hints assigns only the gated components holding a cluster that may take hints: for
+    those clusters the pairs equal assigning everything (crowded scene: chains of gated pairs)."""
+    rng = np.random.default_rng(11)
+    n = 400
+    pos = rng.uniform(0, 300, (n, 2))  # dense: many clusters gate with several peer tracks
+    clusters = _batch(10.0, list(range(1, n + 1)), [tuple(p) for p in pos], sd=4.0)
+    peer = _batch(10.0, list(range(5001, 5001 + n)), [tuple(p) for p in pos + rng.normal(0, 4, (n, 2))],
+                  sd=4.0)
+    hint = _as_hint_batch(peer, born=3.0)
+    fusion = TrackFusion()
+    hinted = fusion._check(10.0, {2: hint}, "hints", unique_across=False)
+    every = fusion._match_hints(10.0, clusters.state, clusters.covariance, hinted, {2: hint},
+                                np.ones(n, bool))
+    may_take = rng.random(n) < 0.1
+    some = fusion._match_hints(10.0, clusters.state, clusters.covariance, hinted, {2: hint}, may_take)
+    assert sum(len(h) for h in every) > 0.8 * n
+    assert [h for h, m in zip(every, may_take, strict=True) if m] == [h for h, m in zip(some, may_take,
+                                                                                        strict=True) if m]
+    assert any(h and not k for h, k, m in zip(every, some, may_take, strict=True) if not m)  # work skipped
+    # the scene has components that join clusters that may take hints with clusters that may not
+    from payload.tracking.association import gate, position_covariances
+    from payload.tracking.track_fusion import _in_components_of
+
+    g = gate(clusters.state[:, [0, 3]], position_covariances(clusters.covariance), peer.state[:, [0, 3]],
+             position_covariances(peer.covariance), fusion._gate)
+    keep = _in_components_of(n, n, g.track_idx, g.meas_idx, may_take)
+    assert (~may_take[g.track_idx[keep]]).any() and not keep.all()
+
+
+def _as_hint_batch(b: Batch, born: float):
+    from types import SimpleNamespace
+
+    return SimpleNamespace(**vars(b), age_s=np.full(b.track_id.size, b.t_s - born))
