@@ -78,6 +78,7 @@ Pure: no I/O, no clock; ``t_s`` and the batch times come from the messages.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Protocol
@@ -309,7 +310,8 @@ class TrackFusion:
         births = self._births(active, batches, tracks_by_uav)
         may_take_hints = np.bincount(mc, weights=mf, minlength=n_clusters) == 0  # module doc, step 5
         cluster_hints = self._match_hints(t_s, cx, cP, hinted, hints, may_take_hints)
-        labels, tenure = self._assign_labels(n_clusters, mc, mu, mi, t_s, births, cluster_hints)
+        labels, tenure = self._assign_labels(n_clusters, mc, mu, mi, t_s, births, cluster_hints,
+                                             may_take_hints)
         rank = np.argsort(labels, kind="stable")
         inv = np.empty(n_clusters, np.int64)
         inv[rank] = np.arange(n_clusters)
@@ -400,10 +402,9 @@ class TrackFusion:
 
     def _previous_labels(self, u: int, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(labels (n,) uint64, known (n,) bool) remembered for UAV u's tracks ``ids``."""
-        mem = self._labels
-        got = [mem.get((u, i)) for i in ids.tolist()]
-        known = np.array([g is not None for g in got], dtype=bool)
-        labels = np.array([g[0] if g is not None else 0 for g in got], dtype=np.uint64)
+        got = list(map(self._labels.get, zip(itertools.repeat(u), ids.tolist())))
+        known = np.fromiter((g is not None for g in got), dtype=bool, count=len(got))
+        labels = np.fromiter((g[0] if g is not None else 0 for g in got), dtype=np.uint64, count=len(got))
         return labels, known
 
     def _optimal(self, cx, cP, mc, mu, mi, preds):
@@ -465,10 +466,11 @@ class TrackFusion:
 
     def _assign_labels(
         self, n: int, mc: np.ndarray, mu: np.ndarray, mi: np.ndarray, t_s: float, births: Mapping[int, float],
-        hints: list[list[tuple[int, float]]] | None = None,
+        hints: list[list[tuple[int, float]]], may_take: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray]:
         """The global id of each of the n clusters and its tenure (module doc, steps 4-5); updates the
-        label memory. ``hints``: per cluster, the peers' ``(global id, tenure)`` paired with it."""
+        label memory. ``hints``: per cluster, the peers' ``(global id, tenure)`` paired with it;
+        ``may_take`` (n,): the clusters none of whose members carries a remembered label not its own."""
         mem, since = self._labels, self._label_since
         members: list[list[tuple[int, int]]] = [[] for _ in range(n)]
         for cl, u, i in zip(mc.tolist(), mu.tolist(), mi.tolist(), strict=True):
@@ -494,13 +496,13 @@ class TrackFusion:
         # fused ids paired with it, unless another cluster has that id as a candidate or its originator
         # is elsewhere
         hint_since: dict[int, float] = {}
-        if hints is not None:
+        if any(hints):
             claimed: dict[int, int] = {}
             for cs in cands:
                 for lab in cs:
                     claimed[lab] = claimed.get(lab, 0) + 1
-            for cl in range(n):
-                if not hints[cl] or any(k in mem and mem[k][0] != k[1] for k in members[cl]):
+            for cl in np.flatnonzero(may_take).tolist():
+                if not hints[cl]:
                     continue
                 for lab, ten in hints[cl]:
                     if where.get(lab, cl) != cl or claimed.get(lab, 0) > (lab in cands[cl]):
