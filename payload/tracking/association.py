@@ -21,7 +21,8 @@ Three stages, each vectorised over all tracks and measurements (no Python loop o
    The gated pairs form a sparse bipartite graph; it is split into connected components
    (``scipy.sparse.csgraph.connected_components``): a component with one track or one measurement is
    solved by a vectorised minimum, those of at most 4 tracks and 4 measurements by enumerating their
-   209 partial matchings (all such components at once), the others by
+   partial matchings (all components of one size at once: 7 matchings for 2 x 2, 209 for 4 x 4), the
+   others by
    ``scipy.optimize.linear_sum_assignment`` on their own dense matrix augmented with one "missed"
    column per track (Blackman & Popoli 1999, Sec. 6.5).
 
@@ -30,6 +31,7 @@ Pure array code: no I/O, no clock.
 
 from __future__ import annotations
 
+import functools
 import itertools
 from dataclasses import dataclass
 
@@ -69,6 +71,19 @@ def _partial_matchings(n: int) -> np.ndarray:
 
 
 _PATTERNS = _partial_matchings(_SMALL)  # 209 patterns for 4
+
+
+@functools.cache
+def _fitting_patterns(nr: int, nc: int) -> np.ndarray:
+    """(p, nr) the partial matchings of an nr x nc component (nr, nc <= _SMALL), "missed" = nc: those of
+    _PATTERNS that leave rows nr.. missed and use no column from nc on, in _PATTERNS' order, so that
+    the first cheapest is the one the padded 4 x 4 enumeration took (2 x 2: 7 patterns, not 209)."""
+    rows, tail = _PATTERNS[:, :nr], _PATTERNS[:, nr:]
+    fits = (tail == _SMALL).all(axis=1) & ((rows < nc) | (rows == _SMALL)).all(axis=1)
+    out = rows[fits].copy()
+    out[out == _SMALL] = nc
+    out.setflags(write=False)
+    return out
 
 
 def gate_threshold(probability: float = 0.997, dof: int = 2) -> float:
@@ -314,27 +329,31 @@ def assign(
         nr_all, nc_all = r_end - r_start, c_end - c_start
         small = (nr_all <= _SMALL) & (nc_all <= _SMALL)
         if small.any():
-            # every small component padded to _SMALL x (_SMALL + 1), the last column "missed"; all partial
-            # matchings enumerated at once (_PATTERNS), the cheapest taken per component
-            q_small = np.flatnonzero(small)
-            K = q_small.size
-            D = np.full((K, _SMALL, _SMALL + 1), np.inf)
-            D[:, :, _SMALL] = 0.0
-            D[np.arange(K)[:, None], np.arange(_SMALL)[None, :], _SMALL] = np.where(
-                np.arange(_SMALL)[None, :] < nr_all[q_small][:, None], miss_cost, 0.0)
+            # the small components grouped by size (nr, nc), each group's costs in a (K, nr, nc + 1) array
+            # whose last column is "missed"; the group's partial matchings (_fitting_patterns) enumerated
+            # at once, the cheapest taken per component
             pair_q = np.repeat(np.arange(comps.size), p_end - p_start)  # component of each general pair
-            sel = small[pair_q]
-            k_of = np.full(comps.size, -1)
-            k_of[q_small] = np.arange(K)
-            kq = k_of[pair_q[sel]]
-            D[kq, r_inv[sel] - r_start[pair_q[sel]], c_inv[sel] - c_start[pair_q[sel]]] = g_c[sel]
-            total = D[:, np.arange(_SMALL)[None, :], _PATTERNS].sum(axis=-1)  # (K, patterns)
-            best = _PATTERNS[np.argmin(total, axis=1)]  # (K, _SMALL) column per row, _SMALL = missed
-            kk, rr = np.nonzero(best < _SMALL)
-            cc = best[kk, rr]
-            out_t.append(rows[r_start[q_small[kk]] + rr])
-            out_m.append(cols[c_start[q_small[kk]] + cc])
-            out_c.append(D[kk, rr, cc])
+            pair_r = r_inv - r_start[pair_q]  # local row and column of each general pair
+            pair_c = c_inv - c_start[pair_q]
+            size = nr_all * (_SMALL + 1) + nc_all
+            for key in np.unique(size[small]).tolist():
+                nr, nc = divmod(key, _SMALL + 1)
+                q_group = np.flatnonzero(small & (size == key))
+                K = q_group.size
+                D = np.full((K, nr, nc + 1), np.inf)
+                D[:, :, nc] = miss_cost
+                k_of = np.full(comps.size, -1)
+                k_of[q_group] = np.arange(K)
+                sel = k_of[pair_q] >= 0
+                D[k_of[pair_q[sel]], pair_r[sel], pair_c[sel]] = g_c[sel]
+                patterns = _fitting_patterns(nr, nc)
+                total = D[:, np.arange(nr)[None, :], patterns].sum(axis=-1)  # (K, patterns)
+                best = patterns[np.argmin(total, axis=1)]  # (K, nr) column per row, nc = missed
+                kk, rr = np.nonzero(best < nc)
+                cc = best[kk, rr]
+                out_t.append(rows[r_start[q_group[kk]] + rr])
+                out_m.append(cols[c_start[q_group[kk]] + cc])
+                out_c.append(D[kk, rr, cc])
         for q in np.flatnonzero(~small):
             r0, r1, c0, c1, p0, p1 = r_start[q], r_end[q], c_start[q], c_end[q], p_start[q], p_end[q]
             nr, nc = r1 - r0, c1 - c0

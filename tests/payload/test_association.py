@@ -6,9 +6,12 @@ import itertools
 
 import numpy as np
 import pytest
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.stats import chi2
 
 from payload.tracking.association import (
+    _PATTERNS,
     DENSE_PAIR_LIMIT,
     _grid_candidates,
     assign,
@@ -147,6 +150,36 @@ def test_assign_is_optimal_on_random_small_problems():
         assert len(set(a.meas_idx.tolist())) == a.meas_idx.size  # one track per measurement
         assert sorted(a.track_idx.tolist() + a.unmatched_tracks.tolist()) == list(range(n))
         assert sorted(a.meas_idx.tolist() + a.unmatched_measurements.tolist()) == list(range(k))
+
+
+def _first_cheapest_of_the_209(n, k, ti, mj, cost, miss):
+    """The matching the padded 4 x 4 enumeration takes for one component: the first cheapest of the
+    209 partial matchings of 4 rows, in itertools.product order (4 = missed)."""
+    D = np.full((4, 5), np.inf)
+    D[:, 4] = [miss if r < n else 0.0 for r in range(4)]
+    D[ti, mj] = cost
+    totals = [sum(D[r, c] for r, c in enumerate(p)) for p in _PATTERNS.tolist()]
+    best = _PATTERNS[int(np.argmin(totals))]
+    return sorted((r, int(c)) for r, c in enumerate(best[:n]) if c < 4)
+
+
+def test_small_components_take_the_first_cheapest_matching_as_the_padded_enumeration_did():
+    # whole-number costs make ties common: a component's matching must be the one the 4 x 4
+    # enumeration of all 209 patterns took, whatever the size its own patterns are enumerated at
+    rng = np.random.default_rng(5)
+    sizes = set()
+    for _ in range(600):
+        n, k = int(rng.integers(2, 5)), int(rng.integers(2, 5))
+        ti, mj = np.nonzero(rng.random((n, k)) < 0.6)
+        graph = coo_matrix((np.ones(ti.size), (ti, mj + n)), shape=(n + k,) * 2)
+        if connected_components(graph, directed=False)[0] != 1:
+            continue  # several components (each of its own path); one holding every row and column
+        cost = rng.integers(0, 3, ti.size).astype(float) * 2.0
+        a = assign(n, k, ti, mj, cost, miss_cost=6.0)
+        assert sorted(zip(a.track_idx.tolist(), a.meas_idx.tolist(), strict=True)) == \
+            _first_cheapest_of_the_209(n, k, ti, mj, cost, 6.0)
+        sizes.add((n, k))
+    assert len(sizes) == 9  # every size from 2 x 2 to 4 x 4
 
 
 def test_assign_many_components_matches_brute_force_per_component():
