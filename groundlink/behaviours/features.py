@@ -247,14 +247,19 @@ def _weave_z(xy: np.ndarray, vel: np.ndarray, k: np.ndarray, start: np.ndarray, 
     win, v = xy[idx], vel[idx]
     y = lateral_offsets(win)  # once for the weave and its rival
     z, _ = offsets_evidence(y, filt)
-    z_step, _ = offsets_evidence(y, rival)
     q = max(window // 4, 1)
     chord = win[:, -q:].mean(axis=1) - win[:, :q].mean(axis=1)
     ang = np.arctan2(v[..., 1], v[..., 0]) - np.arctan2(chord[:, 1], chord[:, 0])[:, None]
     dev = np.degrees(np.abs(wrap_pi(ang))).max(axis=1)
     slow = np.hypot(v[..., 0], v[..., 1]).min(axis=1) < params.moving_speed_mps
-    beats = np.abs(z) >= params.weave_rival_ratio * np.abs(z_step)
-    out[full] = np.where((dev <= params.weave_max_heading_dev_deg) & ~slow & beats, np.abs(z), 0.0)
+    # the rival (1,488 templates for the default window) only where the weave can still count
+    scores = np.flatnonzero((dev <= params.weave_max_heading_dev_deg) & ~slow & (z != 0.0))
+    value = np.zeros(z.shape[0])
+    if scores.size:
+        z_step, _ = offsets_evidence(y[scores], rival)
+        beats = np.abs(z[scores]) >= params.weave_rival_ratio * np.abs(z_step)
+        value[scores] = np.where(beats, np.abs(z[scores]), 0.0)
+    out[full] = value
     return out
 
 
