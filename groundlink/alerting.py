@@ -4,11 +4,15 @@ Process layer (wires groundlink.alerts, groundlink.record and the senders; no ma
 :class:`~groundlink.alerts.RaisedBehaviour`, :meth:`Alerter.on_raised`:
 
 1. asks the :class:`~groundlink.alerts.RepeatFilter` whether it repeats an alert already sent;
-2. records the behaviour (``alerted`` 0 or 1) and, when alerted, writes and commits the alert
-   (:meth:`groundlink.record.Record.write_alert`) -- before anything is sent;
+2. records the behaviour (``alerted`` 0 or 1) and, when alerted, the alert with it
+   (:meth:`groundlink.record.Record.write_alert`), both in one durable commit (fsync'd) -- before
+   anything is sent;
 3. hands the alert to each sender in turn (MAVLink out, Zenoh alerts, ...); a sender that raises is
    noted as failed and the others still run;
-4. marks the alert sent with where it went (:meth:`groundlink.record.Record.mark_sent`).
+4. marks the alert sent with where it went (:meth:`groundlink.record.Record.mark_sent`; not fsync'd:
+   a power cut may lose the mark, and the restarted ground link then sends the alert again).
+
+One fsync per alert, not three: the town's 1,000 ordinary vehicles raise ~15 alerts a second.
 
 A restarted ground link seeds the filter from the record's last alerts, so it does not repeat what
 its previous run said. ROI commands to the UAVs are the process's own decision (not here).
@@ -19,7 +23,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol
 
-from groundlink.alerts import RaisedBehaviour, RepeatFilter, SendResult
+from groundlink.alerts import RaisedBehaviour, RepeatFilter, SendResult, make_alert
 from groundlink.record import Record
 from payload.wire.alert import Alert
 
@@ -58,10 +62,16 @@ class Alerter:
     def on_raised(self, raised: RaisedBehaviour) -> Alert | None:
         """Record ``raised``; alert it unless it repeats. Returns the alert sent, or None."""
         alerted = self.repeat.admit(raised.track_id, raised.behaviour, raised.level, raised.t_s)
-        behaviour_id = self.record.write_behaviour(raised, alerted)
         if not alerted:
+            self.record.write_behaviour(raised, alerted)
             return None
-        alert = self.record.write_alert(raised, behaviour_id)
+        try:
+            make_alert(raised)  # an alert the wire refuses: the behaviour is still recorded
+        except Exception:
+            self.record.write_behaviour(raised, alerted)
+            raise
+        with self.record.transaction(durable=True):
+            alert = self.record.write_alert(raised, self.record.write_behaviour(raised, alerted))
         self.send(alert)
         return alert
 

@@ -12,7 +12,9 @@ Adapter layer (SQLite). What it guarantees:
 - **Durability, chosen per write.** Alert commits (and those of the behaviours they come from) run
   with ``synchronous=FULL``: the WAL
   is fsync'd at each of those commits, so a committed alert survives a power cut, not just a crash
-  of the process (a handful of alerts a minute: the fsync costs nothing). Track history commits run
+  of the process (groundlink.alerting writes an alert and its behaviour in one such commit). Marking
+  an alert sent (:meth:`Record.mark_sent`) runs with NORMAL: a power cut may lose the mark, and the
+  alert is then sent again by the restarted ground link (at least once). Track history commits run
   with ``synchronous=NORMAL``: in WAL mode NORMAL is still safe against a crash of the process (the
   committed frames are in the OS's page cache and reach the file), it only skips the fsync, so a
   power cut may lose the history written since the last checkpoint or FULL commit. History comes at
@@ -400,9 +402,9 @@ class Record:
         self, seq: int, delivered: Sequence[str] = (), failed: Sequence[tuple[str, str]] = ()
     ) -> None:
         """Record where alert ``seq`` went: ``delivered`` links (sent = 1 when any), ``failed``
-        (link, reason) pairs."""
+        (link, reason) pairs. Committed with ``synchronous=NORMAL`` (module doc)."""
         sent = int(bool(delivered))
-        with self._transaction(durable=True) as db:
+        with self._transaction(durable=False) as db:  # lost in a power cut: sent again (module doc)
             cur = db.execute(
                 "UPDATE alerts SET sent=?, sent_wall_s=?, delivered=?, failed=? WHERE seq=?",
                 (sent, time.time(), _dumps(list(delivered)), _dumps([list(f) for f in failed]), int(seq)),

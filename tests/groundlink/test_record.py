@@ -73,6 +73,41 @@ def test_alert_is_committed_before_it_is_sent(tmp_path):
     rec.close()
 
 
+def test_an_alert_and_its_behaviour_are_one_durable_commit_and_the_sent_mark_another(tmp_path):
+    rec = Record(tmp_path / "r.db")
+    statements: list[str] = []
+    rec._db.set_trace_callback(statements.append)
+    sender = ListSender()
+    Alerter(rec, [sender]).on_raised(raised())
+    rec._db.set_trace_callback(None)
+    commits = [i for i, q in enumerate(statements) if q == "COMMIT"]
+    assert len(commits) == 2
+    first = statements[: commits[0]]
+    assert "PRAGMA synchronous=FULL" in first  # fsync'd, with both rows in it
+    assert any(q.startswith("INSERT INTO behaviours") for q in first)
+    assert any(q.startswith("INSERT INTO alerts") for q in first)
+    second = statements[commits[0] + 1: commits[1]]
+    assert "PRAGMA synchronous=NORMAL" in second
+    assert any(q.startswith("UPDATE alerts SET sent") for q in second)
+    assert rec.alerts()[0].sent and [b.alerted for b in rec.behaviours()] == [True]
+    rec.close()
+
+
+def test_an_alert_the_wire_refuses_leaves_its_behaviour_recorded(tmp_path, monkeypatch):
+    import groundlink.alerting as alerting
+
+    def refuse(raised):
+        raise ValueError("text: not ASCII")
+
+    monkeypatch.setattr(alerting, "make_alert", refuse)
+    rec = Record(tmp_path / "r.db")
+    sender = ListSender()
+    with pytest.raises(ValueError, match="not ASCII"):
+        Alerter(rec, [sender]).on_raised(raised())
+    assert [b.alerted for b in rec.behaviours()] == [True] and rec.alerts() == [] and sender.got == []
+    rec.close()
+
+
 def test_sent_status_and_repeat_suppression_through_the_alerter(tmp_path):
     rec = Record(tmp_path / "r.db")
     sender = ListSender()
