@@ -96,7 +96,8 @@ def measure(n_vehicles: int, scans: int, warmup: int, sigma_m: float, seed: int)
 
 def _child(checkout: Path, args: argparse.Namespace) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(checkout)}
-    cmd = [sys.executable, "-m", "bench.payload_scan", "--child", "--vehicles", str(args.vehicles),
+    # this file, run by path, on the checkout's packages (the baseline may not have this bench)
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", "--vehicles", str(args.vehicles),
            "--scans", str(args.scans), "--warmup", str(args.warmup), "--sigma", str(args.sigma),
            "--seed", str(args.seed)]
     return subprocess.Popen(cmd, cwd=checkout, env=env, stdout=subprocess.PIPE, text=True)
