@@ -3,14 +3,15 @@
 numpy's OpenBLAS starts a pool of one thread per core, and after a call that used the pool its
 workers keep spinning, waiting for more work, for a while before they sleep (OpenBLAS
 ``THREAD_TIMEOUT``). The payload's and the ground link's matrices are small (stacks of 6 x 6 or
-4 x 4, a few thousand at most), so the pool speeds nothing up, but the spinning counts as the
-process's CPU whenever a core is idle: the payload's scans cost a third more CPU on a machine with
-room to spare than on a saturated one (the spinners then lose the core to real work).
+4 x 4, a few thousand at most), so the pool speeds nothing up, and its spinning is CPU the process
+is charged for whenever a core is idle.
 
-Measured (``/work/notes/session6/fuse.py``: 3 UAVs x 1,000 targets in one process, each UAV its
-tracker and its fusion with hints, 40 scans, 2-core machine, nothing else running): 122.7 ms of CPU
-per UAV-scan with OpenBLAS's default pool, 90.8 ms with one thread (``OPENBLAS_NUM_THREADS=1``), the
-same fused tracks.
+Measured (2026-12-23, 2-core machine, nothing else running): in process (3 UAVs x 1,000 targets,
+each UAV its tracker and its fusion with hints, 40 scans; alternate runs) 83.2 and 90.7 ms of CPU a
+UAV-scan with OpenBLAS's default pool, 76.0 and 77.8 with one thread (``OPENBLAS_NUM_THREADS=1``),
+the same fused tracks. In ``python -m bench.load --speedup 1 --sim-minutes 5`` with one payload
+given ``OPENBLAS_NUM_THREADS=2`` and its two peers the cap, in the same run: 174 ms a scan against
+166 and 185, within the payloads' spread: not measurable there.
 
 :func:`limit_blas_threads` caps every BLAS pool at ``threads`` at run time (threadpoolctl, so it
 works whatever imported numpy first), unless the operator chose a size in the environment
