@@ -301,7 +301,7 @@ class TrackFusion:
             mc, mu, mi = np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, np.uint64)
             mf = np.empty(0, bool)
         order = np.lexsort((mu, mc))
-        mc, mu, mi = mc[order], mu[order], mi[order]
+        mc, mu, mi, mf = mc[order], mu[order], mi[order], mf[order]
         n_clusters = cx.shape[0]
         if c.n_ary == "optimal" and n_clusters:
             cx, cP = self._optimal(cx, cP, mc, mu, mi, preds)

@@ -579,3 +579,39 @@ def _as_hint_batch(b: Batch, born: float):
     from types import SimpleNamespace
 
     return SimpleNamespace(**vars(b), age_s=np.full(b.track_id.size, b.t_s - born))
+
+
+def test_the_clusters_that_may_take_hints_are_those_without_a_member_carrying_another_id(monkeypatch):
+    """step computes, before the label choice, which clusters have no member whose remembered label
+    is not its own id (module doc, step 5): checked against the label memory at every step of a
+    three-UAV run with hints, tracks joining late and a UAV restarting without memory."""
+    checked = []
+    original = TrackFusion._assign_labels
+
+    def checking(self, n, mc, mu, mi, t_s, births, hints, may_take):
+        mem = self._labels
+        want = [not any(mem.get((u, i), (i,))[0] != i for u, i in zip(mu[mc == cl].tolist(),
+                                                                      mi[mc == cl].tolist(), strict=True))
+                for cl in range(n)]
+        assert may_take.tolist() == want, t_s
+        checked.append((sum(want), n))
+        return original(self, n, mc, mu, mi, t_s, births, hints, may_take)
+
+    monkeypatch.setattr(TrackFusion, "_assign_labels", checking)
+    truth = simulate_truth(3, 30, 60)
+    uavs = (1, 2, 3)
+    scenes = {u: detect(truth, 20 + u, orientation_rad=(a - 0.2, a + 0.2))
+              for u, a in zip(uavs, (0.0, np.pi / 3, 2 * np.pi / 3), strict=True)}
+    trackers = {u: Tracker(ids=TrackIdAllocator(uav_id=u, boot=0)) for u in uavs}
+    fusions = {u: TrackFusion() for u in uavs}
+    fused: dict[int, FusedTracks] = {}
+    for k, t in enumerate(truth.t_s):
+        if k == 40:
+            fusions[3] = TrackFusion()  # restarted: no memory
+        local = {u: trackers[u].step(t, scenes[u].z[k], scenes[u].R[k]) for u in uavs}
+        if k < 10:
+            del local[3]  # UAV 3 joins late
+        fused = {u: fusions[u].step(t, local, hints={v: _as_hint(f) for v, f in fused.items() if v != u})
+                 for u in uavs}
+    assert len(checked) == 3 * 60
+    assert any(0 < m < n for m, n in checked)  # some clusters may take hints, some may not
