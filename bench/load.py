@@ -81,11 +81,12 @@ decoding and checking the peers' batches 9 %.
 Later that day, after the fusion's and the ground link's costs were cut (grid pre-gate, triangular
 solves, hints matched only where a cluster may take them, assignment by component size, the weave's
 rival only where it can count, one fsync per alert; ``python -m bench.payload_scan --baseline``:
-0.785 of the CPU of the day's start in process, the same fused tracks): ``--speedup 1
---sim-minutes 10``: payloads **0.234-0.238 of a core** (117-119 ms a scan), every fusion of all
-three UAVs, RSS 218-221 -> 219-225 MB, dropped 0; the ground link 0.435 of a core, keeping up (0
-batches behind at the end), p50/p99 latency 24.5/27.2 s (its decision lag); 10,902 alerts. The
-defaults (x2): payloads 0.40-0.46 (100-116 ms a scan), the ground link 0.42, 3,380 of 3,555 fused
+0.785-0.833 of the CPU of the day's start in process, the same fused tracks): ``--speedup 1
+--sim-minutes 10``: payloads **0.229-0.244 of a core** (115-122 ms a scan), every fusion of all
+three UAVs, RSS 219-224 -> 219-227 MB, dropped 0; the ground link 0.432 of a core, keeping up (3 sim
+s behind at the end, drained in 2.9 s), p50/p99 latency 24.5/28.4 s (its decision lag); 10,908
+alerts (a run before the hint-flag fix, 238af7b: 0.234-0.238, 0.435, p99 27.2 s). The defaults (x2,
+before that fix): payloads 0.40-0.46 (100-116 ms a scan), the ground link 0.42, 3,380 of 3,555 fused
 batches processed, 285 sim s behind, p99 155 s, RSS 277 -> 843 MB, dropped 6 (the ground link
 refused 6 of UAV 3's fused batches as more than tracks.timeout_s late): at x2 the processes ask for
 ~2.6 cores (twice the 1.28 they take at x1) of the machine's 2. The wall-clock-paced part of a
