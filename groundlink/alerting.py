@@ -23,7 +23,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol
 
-from groundlink.alerts import RaisedBehaviour, RepeatFilter, SendResult, make_alert
+from groundlink.alerts import RaisedBehaviour, RepeatFilter, SendResult
 from groundlink.record import Record
 from payload.wire.alert import Alert
 
@@ -66,12 +66,11 @@ class Alerter:
             self.record.write_behaviour(raised, alerted)
             return None
         try:
-            make_alert(raised)  # an alert the wire refuses: the behaviour is still recorded
-        except Exception:
+            with self.record.transaction(durable=True):
+                alert = self.record.write_alert(raised, self.record.write_behaviour(raised, alerted))
+        except Exception:  # an alert the wire or the database refused: the behaviour is still recorded
             self.record.write_behaviour(raised, alerted)
             raise
-        with self.record.transaction(durable=True):
-            alert = self.record.write_alert(raised, self.record.write_behaviour(raised, alerted))
         self.send(alert)
         return alert
 

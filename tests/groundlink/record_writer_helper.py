@@ -25,8 +25,8 @@ def main(db: str, seed: int) -> None:
         t += 0.5
         tid = int(rng.integers(1, 6))
         raised = RaisedBehaviour(tid, t, "weaving", "worrying", 1.0, 2.0, 51.35, -1.99, {"n": int(tid)})
-        bid = rec.write_behaviour(raised, alerted=True)
-        alert = rec.write_alert(raised, bid)
+        with rec.transaction(durable=True):  # as groundlink.alerting writes them: one fsync'd commit
+            alert = rec.write_alert(raised, rec.write_behaviour(raised, alerted=True))
         print(f"SENT {alert.seq}", flush=True)
         rec.mark_sent(alert.seq, ["test"])
         k = int(rng.integers(1, 20))

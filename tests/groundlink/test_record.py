@@ -93,18 +93,39 @@ def test_an_alert_and_its_behaviour_are_one_durable_commit_and_the_sent_mark_ano
     rec.close()
 
 
-def test_an_alert_the_wire_refuses_leaves_its_behaviour_recorded(tmp_path, monkeypatch):
-    import groundlink.alerting as alerting
+@pytest.mark.parametrize("where", ["wire", "database"])
+def test_an_alert_refused_by_the_wire_or_the_database_leaves_its_behaviour_recorded(tmp_path, monkeypatch,
+                                                                                     where):
+    import sqlite3
 
-    def refuse(raised):
+    import groundlink.record as record
+
+    def refuse_text(raised, seq=0):
         raise ValueError("text: not ASCII")
 
-    monkeypatch.setattr(alerting, "make_alert", refuse)
+    def refuse_insert(self, raised, behaviour_id=None):
+        raise sqlite3.OperationalError("disk I/O error")
+
+    if where == "wire":
+        monkeypatch.setattr(record, "make_alert", refuse_text)
+    else:
+        monkeypatch.setattr(record.Record, "write_alert", refuse_insert)
     rec = Record(tmp_path / "r.db")
     sender = ListSender()
-    with pytest.raises(ValueError, match="not ASCII"):
+    with pytest.raises((ValueError, sqlite3.OperationalError)):
         Alerter(rec, [sender]).on_raised(raised())
     assert [b.alerted for b in rec.behaviours()] == [True] and rec.alerts() == [] and sender.got == []
+    rec.close()
+
+
+def test_a_durable_write_inside_a_non_durable_transaction_is_refused(tmp_path):
+    rec = Record(tmp_path / "r.db")
+    with pytest.raises(RuntimeError, match="would not be fsync'd"), rec.transaction(durable=False):
+        rec.write_alert(raised())
+    assert rec.alerts() == []  # rolled back
+    with rec.transaction(durable=True):  # and the record is usable after it
+        rec.write_alert(raised())
+    assert [r.alert.seq for r in rec.alerts()] == [1]
     rec.close()
 
 
