@@ -194,6 +194,21 @@ def test_equal_covariances_average_the_means() -> None:
     np.testing.assert_array_equal(one.weights, [1.0])
 
 
+def test_equal_full_covariances_average_the_means_in_every_pair() -> None:
+    # correlated 6 x 6 covariances: an LU solve of La^-1 Lb (pivoting rows where a factor's entry below
+    # the diagonal is larger than the diagonal) left lam = 1 +- 1e-16, and omega went to 0 or 1 at
+    # random; the triangular solve gives La^-1 La = I exactly, so omega is the documented 1/2
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(200, 6, 6))
+    P = A @ np.swapaxes(A, 1, 2) + 0.05 * np.eye(6)
+    xa, xb = rng.normal(size=(200, 6)), rng.normal(size=(200, 6))
+    for criterion in ("trace", "det"):
+        x, cov, omega = covariance_intersection_pairs(xa, P, xb, P, criterion)
+        np.testing.assert_array_equal(omega, 0.5)
+        np.testing.assert_allclose(x, 0.5 * (xa + xb), atol=1e-9)
+        np.testing.assert_allclose(cov, P, rtol=1e-9, atol=1e-12)
+
+
 def test_bad_input_is_refused() -> None:
     P = np.stack([np.eye(2), np.eye(2)])
     x = np.zeros((2, 2))
