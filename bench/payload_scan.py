@@ -12,9 +12,13 @@ is that times the sensor's 2 scans a second.
 
 This machine's speed drifts by tens of percent within minutes (a shared host), so one run's
 milliseconds compare with nothing but themselves. ``--baseline DIR`` runs the same measurement on
-the checkout DIR (``git worktree add DIR REV``; a revision from e905597 on) at the same time, in a
-second process on the other core, and reports this checkout's CPU as a ratio of the baseline's,
-and whether both computed the same fused tracks (ids, and states to 1e-6).
+the checkout DIR (``git worktree add DIR REV``; a revision from e905597 on) at the same time: two
+child processes at once (on a 2-core machine, one a core), and reports this checkout's CPU as a
+ratio of the baseline's, and whether both computed the same fused tracks (a hash of every fused
+batch's ids and states rounded to 1e-6: a state within an ulp of a rounding boundary would report
+a difference that is none). Both cap their BLAS pools at one thread, as the payload does. Ratios
+of runs this short vary by ~5-10 % from run to run (the same checkout against itself: 0.9-1.2 on
+tiny runs): repeat a comparison before believing a few percent.
 
 Prints a table, then as its last line one JSON object (``ms_per_uav_scan``, ``core_share_2hz``,
 with ``--baseline`` also ``baseline_ms_per_uav_scan``, ``ratio`` and ``same_fused_tracks``).
@@ -32,6 +36,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from bench.town_hops import T, detections
 from payload import wire
@@ -46,6 +51,7 @@ PARTS = ("tracker", "wire", "fusion")
 
 def measure(n_vehicles: int, scans: int, warmup: int, sigma_m: float, seed: int) -> dict:
     """CPU ms a UAV-scan by part after ``warmup`` scans, and a digest of every fused batch (module doc)."""
+    threadpool_limits(limits=1, user_api="blas")  # as the payload (payload.adapters.blas_threads)
     t = np.arange(scans) * T
     trs = list(town(seed, n_vehicles, duration_s=float(t[-1]) + 10.0, include_weaver=False))
     truth = np.stack([tr.state_at(t)[0][:, :2] for tr in trs], axis=1)  # (K, N, 2)
@@ -66,6 +72,7 @@ def measure(n_vehicles: int, scans: int, warmup: int, sigma_m: float, seed: int)
         sent = {u: wire.encode(wire.TrackBatch(uav_id=u, kind="local", t_s=tk, track_id=tr.track_id,
                                                state=tr.state, covariance=tr.covariance, age_s=tr.age_s))
                 for u, tr in local.items()}
+        c1b = time.process_time()
         heard = {u: wire.decode(b) for u, b in sent.items()}  # each UAV decodes its peers' (twice: below)
         hints = {u: wire.decode(b) for u, b in fused_wire.items()}
         c2 = time.process_time()
@@ -78,13 +85,14 @@ def measure(n_vehicles: int, scans: int, warmup: int, sigma_m: float, seed: int)
             age_s=np.maximum(f.t_s - f.since_s, 0.0))) for u, f in out.items()}
         c4 = time.process_time()
         if k >= warmup:
-            # a payload decodes its two peers' local and fused batches: twice the one decode timed here
+            # a payload encodes its local and fused batch and decodes its two peers' of each: the
+            # encodes as timed, each UAV's batches decoded once here, twice by the payloads
             cpu["tracker"] += c1 - c0
-            cpu["wire"] += (c2 - c1) * (len(uavs) - 1) + (c4 - c3)
+            cpu["wire"] += (c1b - c1) + (c2 - c1b) * (len(uavs) - 1) + (c4 - c3)
             cpu["fusion"] += c3 - c2
         for f in out.values():
             digest.update(f.track_id.tobytes())
-            digest.update(np.round(f.state, 6).tobytes())
+            digest.update((np.round(f.state, 6) + 0.0).tobytes())  # + 0.0: -0.0 hashed as 0.0
         print(f"payload_scan: scan {k + 1}/{scans}", file=sys.stderr, end="\r", flush=True)
     print(file=sys.stderr)
     n = (scans - warmup) * len(uavs)
@@ -134,7 +142,16 @@ def main(argv: list[str] | None = None) -> int:
         r = measure(a.vehicles, a.scans, a.warmup, a.sigma, a.seed)
     else:  # both at once, each on its core: the same machine state for both
         mine, base = _child(REPO, a), _child(a.baseline.resolve(), a)
-        r, b = _result(mine, "this checkout"), _result(base, f"baseline {a.baseline}")
+        try:
+            r, b = _result(mine, "this checkout"), _result(base, f"baseline {a.baseline}")
+        except RuntimeError as exc:
+            print(f"bench.payload_scan: {exc} (its error above)", file=sys.stderr)
+            return 1
+        finally:
+            for proc in (mine, base):  # neither outlives this run, whichever failed
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
     if a.child:
         print(json.dumps(r))
         return 0
