@@ -2,9 +2,12 @@
 
 numpy's OpenBLAS starts a pool of one thread per core, and after a call that used the pool its
 workers keep spinning, waiting for more work, for a while before they sleep (OpenBLAS
-``THREAD_TIMEOUT``). The payload's and the ground link's matrices are small (stacks of 6 x 6 or
-4 x 4, a few thousand at most), so the pool speeds nothing up, and its spinning is CPU the process
-is charged for whenever a core is idle.
+``THREAD_TIMEOUT``). The payload's matrices are small (stacks of 6 x 6 or 4 x 4, a few thousand
+at most), so the pool speeds nothing up there, and its spinning is CPU the process is charged for
+whenever a core is idle. The ground link's largest product is larger (the weave rival's windows x
+46 samples against 1,488 templates, groundlink.behaviours.features) and was not measured with and
+without the pool; capped, it keeps up with 1,000 tracks at real time (bench.load) and leaves the
+other core to the payloads it shares a machine with in the tests and the demo.
 
 Measured (2026-12-23, 2-core machine, nothing else running): in process (3 UAVs x 1,000 targets,
 each UAV its tracker and its fusion with hints, 40 scans; alternate runs) 83.2 and 90.7 ms of CPU a
