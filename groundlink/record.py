@@ -247,7 +247,6 @@ class Record:
         else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._db = sqlite3.connect(self.path, isolation_level=None, timeout=busy_timeout_s)
-        self._outer_durable = False  # the open transaction's durability (_transaction)
         self._last_sample_t: dict[int, float] = {}
         self._last_mode: dict[int, tuple[float, int]] = {}
         self._security_synced: tuple[int, dict[tuple[str, str], int], float] | None = None
@@ -327,14 +326,14 @@ class Record:
     def _transaction(self, durable: bool) -> Iterator[sqlite3.Connection]:
         db = self._db
         if db.in_transaction:  # nested in transaction(): the outer one commits
-            if durable and not self._outer_durable:  # SQLite cannot raise the safety level mid-transaction
+            if durable and db.execute("PRAGMA synchronous").fetchone()[0] < 2:  # 2: FULL
+                # the outer transaction will not be fsync'd, and SQLite cannot raise the level inside it
                 raise RuntimeError("a durable write inside a transaction(durable=False): "
                                    "it would not be fsync'd")
             yield db
             return
         db.execute(f"PRAGMA synchronous={'FULL' if durable else 'NORMAL'}")
         db.execute("BEGIN IMMEDIATE")
-        self._outer_durable = durable
         try:
             yield db
             db.execute("COMMIT")
