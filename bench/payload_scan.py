@@ -38,12 +38,11 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from bench.town_hops import T, detections
+from bench.town_hops import T, detections, town_truth
 from payload import wire
 from payload.tracking.ids import TrackIdAllocator
 from payload.tracking.track_fusion import TrackFusion
 from payload.tracking.tracker import Tracker
-from sitl.traffic.scenarios import town
 
 REPO = Path(__file__).resolve().parents[1]
 PARTS = ("tracker", "wire", "fusion")
@@ -53,9 +52,7 @@ def measure(n_vehicles: int, scans: int, warmup: int, sigma_m: float, seed: int)
     """CPU ms a UAV-scan by part after ``warmup`` scans, and a digest of every fused batch (module doc)."""
     threadpool_limits(limits=1, user_api="blas")  # as the payload (payload.adapters.blas_threads)
     t = np.arange(scans) * T
-    trs = list(town(seed, n_vehicles, duration_s=float(t[-1]) + 10.0, include_weaver=False))
-    truth = np.stack([tr.state_at(t)[0][:, :2] for tr in trs], axis=1)  # (K, N, 2)
-    lo, hi = truth.reshape(-1, 2).min(axis=0), truth.reshape(-1, 2).max(axis=0)
+    truth, lo, hi = town_truth(seed, n_vehicles, float(t[-1]) + 10.0, t)
     uavs = (1, 2, 3)
     rngs = {u: np.random.default_rng([seed, u]) for u in uavs}
     scenes = [{u: detections(rngs[u], truth[k], sigma_m, (u - 1) * np.pi / 3, lo, hi) for u in uavs}

@@ -81,12 +81,20 @@ def detections(rng: np.random.Generator, pos: np.ndarray, sigma_m: float, centre
     return np.concatenate([z, zc])[order], np.concatenate([R, Rc])[order]
 
 
+def town_truth(seed: int, n_vehicles: int, traffic_s: float, t: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The town's ordinary vehicles (no weaver) driving for ``traffic_s`` (their random walks depend on
+    it), at the scan times ``t`` (K,): positions (K, N, 2), and the corners lo, hi (2,) of the box they
+    drive in (where clutter falls)."""
+    trs = list(town(seed, n_vehicles, duration_s=traffic_s, include_weaver=False))
+    truth = np.stack([tr.state_at(t)[0][:, :2] for tr in trs], axis=1)
+    return truth, truth.reshape(-1, 2).min(axis=0), truth.reshape(-1, 2).max(axis=0)
+
+
 def run(n_vehicles: int, duration_s: float, sigma_m: float, n_uavs: int, seed: int) -> dict:
     """Hop rates of UAV 1's local and fused tracks (module doc)."""
-    trs = list(town(seed, n_vehicles, duration_s=duration_s + 10.0, include_weaver=False))
     t = np.arange(0.0, duration_s, T)
-    truth = np.stack([tr.state_at(t)[0][:, :2] for tr in trs], axis=1)  # (K, N, 2)
-    lo, hi = truth.reshape(-1, 2).min(axis=0), truth.reshape(-1, 2).max(axis=0)
+    truth, lo, hi = town_truth(seed, n_vehicles, duration_s + 10.0, t)
     uavs = list(range(1, n_uavs + 1))
     rngs = {u: np.random.default_rng([seed, u, int(1000 * sigma_m)]) for u in uavs}
     trackers = {u: Tracker(ids=TrackIdAllocator(uav_id=u, boot=0)) for u in uavs}
