@@ -12,7 +12,8 @@ Process layer (wires groundlink.alerts, groundlink.record and the senders; no ma
 4. marks the alert sent with where it went (:meth:`groundlink.record.Record.mark_sent`; not fsync'd:
    a power cut may lose the mark, and the restarted ground link then sends the alert again).
 
-One fsync per alert, not three: the town's 1,000 ordinary vehicles raise ~15 alerts a second.
+One fsync per alert, not three: the town's 1,000 ordinary vehicles raise 15-18 alerts a sim second
+(bench.load at x1: 4,514 in 5 sim minutes, 10,908 in 10).
 
 A restarted ground link seeds the filter from the record's last alerts, so it does not repeat what
 its previous run said. ROI commands to the UAVs are the process's own decision (not here).
