@@ -374,7 +374,8 @@ def run(args: argparse.Namespace, work: Path) -> dict:
         _say(f"emulator: town of {args.vehicles} vehicles + the weaver, {n} UAVs, {duration:g} sim s "
              f"at x{args.speedup:g} (~{duration / args.speedup:.0f} s wall)")
         sitl = start("sitl", [
-            script("groundwatch-sitl"), "run", "--scenario", "town", "--vehicles", str(args.vehicles),
+            script("groundwatch-sitl"), "run", "--scenario", "town", "--traffic-model", "synthetic",
+            "--vehicles", str(args.vehicles),
             "--traffic-duration", str(duration + 10.0), "--uavs", str(n), "--speedup", str(args.speedup),
             "--duration", str(duration), "--seed", str(args.seed), "--base-port", str(tcp_base),
             "--udp-base-port", str(udp_base), "--swarm", swarm, "--zenoh-listen", eps[n],

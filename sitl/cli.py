@@ -11,6 +11,12 @@ the run cleanly (vehicles stopped, Zenoh closed, the record flushed), then a ``S
 per-UAV counters is printed and the exit code is 0. Exit code 2: bad arguments or configuration
 (the message names the field); 1: the run could not start (a port in use, a pose link down).
 
+The sensor's noise is ``--noise`` a named profile (``paper``: Section 6.1, per UAV; ``eo-lrf``: a stabilised
+EO/IR gimbal with a laser range finder, sigma_r 1 m, sigma_az = sigma_el 0.5 mrad; sitl.sensor_model), ``off``
+or explicit sigmas; ``--bias on`` adds each UAV's geolocation bias (sitl.sensor_bias: a navigation position
+error walk of std ``--bias-nav-m`` per axis and time constant ``--bias-nav-tau-s``, and a constant boresight
+bias of std ``--bias-att-mrad``), off by default.
+
 ``sumo-scenario`` generates and runs a small SUMO scenario (needs the ``sumo`` extra) and prints the
 FCD file's path as its last line, ready for ``run --traffic PATH``.
 """
@@ -56,17 +62,24 @@ def _origin(text: str):
 
 
 def _noise(text: str):
-    from sitl.sensor_model import SensorNoise
+    from sitl.sensor_model import NOISE_PROFILES, SensorNoise
 
-    if text in ("paper", "off"):
+    if text == "off" or text in NOISE_PROFILES:
         return text
+    names = ", ".join(NOISE_PROFILES)
     try:
         r, az, el = (float(p) for p in text.split(","))
         return SensorNoise(r, az, el)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(
-            f"{text!r}: expected paper, off or SIGMA_R_M,SIGMA_AZ_RAD,SIGMA_EL_RAD ({exc})"
+            f"{text!r}: expected a profile ({names}), off or SIGMA_R_M,SIGMA_AZ_RAD,SIGMA_EL_RAD ({exc})"
         ) from None
+
+
+def _on_off(text: str) -> bool:
+    if text not in ("on", "off"):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected on or off")
+    return text == "on"
 
 
 def _frame(text: str) -> str:
@@ -74,6 +87,20 @@ def _frame(text: str) -> str:
     if t not in ("fixed_wing", "multirotor"):
         raise argparse.ArgumentTypeError(f"{text!r}: expected fixed-wing or multirotor")
     return t
+
+
+def _sumo_spec(args):
+    """The live SUMO town's :class:`sitl.run.SumoSpec` of parsed ``run`` arguments."""
+    from sitl.run import SumoSpec
+    from sitl.traffic.sumo_live import parse_inject
+    from sitl.traffic.sumo_net import NetworkSpec
+
+    net = NetworkSpec(
+        kind=args.sumo_net, size=args.sumo_size, block_m=args.sumo_block, lanes=args.sumo_lanes,
+        lane_width_m=args.sumo_lane_width, speed_mps=args.sumo_speed, lights=not args.sumo_no_lights,
+        seed=args.seed,
+    )
+    return SumoSpec(network=net, inject=parse_inject(args.inject))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -104,7 +131,39 @@ def build_parser() -> argparse.ArgumentParser:
         help="trajectory file: .csv (vehicle_id,t,x,y or lat,lon) or a "
         "SUMO FCD .xml (e.g. from sumo-scenario)",
     )
-    t.add_argument("--vehicles", type=int, help="town: number of ordinary vehicles (default 50)")
+    t.add_argument(
+        "--vehicles", type=int,
+        help="town: number of ordinary vehicles (live SUMO: kept on the network, default 40; synthetic: 50)",
+    )
+    t.add_argument(
+        "--traffic-model", choices=("sumo", "synthetic"), default="sumo",
+        help="town: live SUMO traffic (default) or the synthetic drives that do not interact (SUMO-free, "
+        "for loads of a thousand vehicles)",
+    )
+    t.add_argument(
+        "--sumo-net", default="grid", metavar="KIND|FILE",
+        help="town with live SUMO: grid, spider or rand (netgenerate) or a .net.xml / .osm file "
+        "(default grid)",
+    )
+    t.add_argument(
+        "--sumo-size", type=int, default=5, help="grid junctions a side / spider circles + 2 (default 5)"
+    )
+    t.add_argument(
+        "--sumo-block", type=float, default=220.0, metavar="M", help="block length, m (default 220)"
+    )
+    t.add_argument("--sumo-lanes", type=int, default=2, help="lanes each way (default 2)")
+    t.add_argument(
+        "--sumo-lane-width", type=float, default=3.2, metavar="M", help="lane width, m (default 3.2)"
+    )
+    t.add_argument(
+        "--sumo-speed", type=float, default=13.89, metavar="MPS", help="speed limit, m/s (default 13.89)"
+    )
+    t.add_argument("--sumo-no-lights", action="store_true", help="no traffic lights (default: guessed)")
+    t.add_argument(
+        "--inject", default="weaving=1", metavar="NAME=N,...",
+        help="town with live SUMO: behaviours injected through TraCI, of weaving, turn-back, circling, "
+        "loitering, erratic-speed (default weaving=1; '' for none)",
+    )
     t.add_argument("--traffic-duration", type=float, metavar="S", help="built-in scenario length, s")
     t.add_argument(
         "--traffic-offset",
@@ -212,8 +271,40 @@ def build_parser() -> argparse.ArgumentParser:
         "--noise",
         type=_noise,
         default="paper",
-        help="paper (per UAV, Section 6.1; default), off (exact detections, paper sigmas reported), "
+        help="sensor profile: paper (per UAV, Section 6.1: sigma_r 10 m, sigma_az/el 5/5 mrad UAV1, 7/3 "
+        "mrad UAV2; default), eo-lrf (a stabilised EO/IR gimbal with a laser range finder: sigma_r 1 m, "
+        "sigma_az = sigma_el 0.5 mrad, every UAV), off (exact detections, paper sigmas reported), "
         "or SIGMA_R_M,SIGMA_AZ_RAD,SIGMA_EL_RAD",
+    )
+    s.add_argument(
+        "--bias",
+        type=_on_off,
+        default=False,
+        metavar="off|on",
+        help="geolocation bias per UAV (default off): a navigation position error (true - reported "
+        "position, a first-order Gauss-Markov walk per ENU axis) and a constant boresight bias on "
+        "azimuth and elevation, seeded by --seed and the UAV id; logged in the record's meta.json",
+    )
+    s.add_argument(
+        "--bias-nav-m",
+        type=float,
+        default=1.5,
+        metavar="M",
+        help="with --bias on: stationary std of the navigation error per axis, m (default 1.5)",
+    )
+    s.add_argument(
+        "--bias-nav-tau-s",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="with --bias on: time constant of the navigation error walk, s (default 60)",
+    )
+    s.add_argument(
+        "--bias-att-mrad",
+        type=float,
+        default=1.0,
+        metavar="MRAD",
+        help="with --bias on: std of the constant azimuth and elevation bias, mrad (default 1)",
     )
     s.add_argument("--pd", type=float, default=1.0, help="detection probability (default 1)")
     s.add_argument(
@@ -312,6 +403,8 @@ def run_config_from_args(args: argparse.Namespace):
         scenario=scenario,
         traffic_path=args.traffic,
         scenario_vehicles=args.vehicles,
+        traffic_model=args.traffic_model,
+        sumo=_sumo_spec(args),
         traffic_duration_s=args.traffic_duration,
         seed=args.seed,
         traffic_offset_xy_m=args.traffic_offset,
@@ -335,6 +428,10 @@ def run_config_from_args(args: argparse.Namespace):
         latency_s=args.latency,
         latency_jitter_s=args.latency_jitter,
         noise=args.noise,
+        bias=args.bias,
+        bias_nav_m=args.bias_nav_m,
+        bias_nav_tau_s=args.bias_nav_tau_s,
+        bias_att_mrad=args.bias_att_mrad,
         detection_probability=args.pd,
         clutter_per_km2=args.clutter,
         max_range_m=args.max_range,

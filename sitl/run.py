@@ -14,7 +14,10 @@
   (sitl.pose_from) and the sensor runs around it;
 - one sensor per UAV (sitl.sensor_process) publishing DetectionBatch on
   ``groundwatch/<swarm>/uav/<uav_id>/detections`` through one Zenoh session (payload's Bus; multicast
-  scouting off), with a liveliness token ``groundwatch/<swarm>/alive/sensor/uav<uav_id>``;
+  scouting off), with a liveliness token ``groundwatch/<swarm>/alive/sensor/uav<uav_id>``; its noise a
+  named profile (``noise``: ``paper`` per UAV, ``eo-lrf``; sitl.sensor_model.NOISE_PROFILES), ``off`` or
+  explicit sigmas, and, with ``bias`` on, a per-UAV geolocation bias (sitl.sensor_bias: a slowly varying
+  navigation position error and a constant boresight bias, logged in meta.json);
 - the record (sitl.record) when ``record_dir`` is given.
 
 Detections are stamped on the ``detections_clock``: ``unix`` (default: the UNIX time the vehicle's
@@ -39,8 +42,9 @@ from sitl.flavours import ARDUPILOT, FIXED_WING, FLAVOURS, FRAMES, PX4
 from sitl.geodetic import GeodeticOrigin
 from sitl.gimbal import FixedPointing, FollowPointing, Gimbal, Pointing, RoiPointing
 from sitl.record import RunRecorder
-from sitl.sensor_model import NO_NOISE, PAPER_NOISE, SensorModel, SensorNoise
-from sitl.sensor_process import EmulatedPose, SensorConfig, SensorLoop, UavSensor, scan_time
+from sitl.sensor_bias import BiasParams
+from sitl.sensor_model import NO_NOISE, NOISE_PROFILES, SensorModel, SensorNoise, profile_noise
+from sitl.sensor_process import EmulatedPose, Scan, SensorConfig, SensorLoop, UavSensor, scan_time
 from sitl.traffic.csv_source import read_traffic_csv
 from sitl.traffic.scenarios import (
     DEFAULT_ORIGIN_GEODETIC,
@@ -52,6 +56,7 @@ from sitl.traffic.scenarios import (
     uavs,
 )
 from sitl.traffic.sumo_fcd import read_sumo_fcd
+from sitl.traffic.sumo_net import NetworkSpec
 from sitl.traffic.truth import Traffic
 from sitl.vehicle import Vehicle, VehicleConfig
 from sitl.vehicle_config import ARDUPILOT_TCP_BASE_PORT, ARDUPILOT_UDP_GCS_PORT, PX4_UDP_API_PORT
@@ -223,6 +228,20 @@ def _default_zenoh() -> ZenohSettings:
 
 
 @dataclass(frozen=True)
+class SumoSpec:
+    """The live SUMO town (sitl.traffic.sumo_live): its ``network`` (sitl.traffic.sumo_net.NetworkSpec),
+    the behaviours to ``inject`` ((name, count), ...), SUMO's ``step_s`` and ``warmup_s``."""
+
+    network: NetworkSpec = field(default_factory=NetworkSpec)
+    inject: tuple[tuple[str, int], ...] = (("weaving", 1),)
+    step_s: float = 0.1
+    warmup_s: float = 90.0
+
+
+SUMO_TOWN_VEHICLES = 40  # the live SUMO town's default number of vehicles kept on the network
+
+
+@dataclass(frozen=True)
 class RunConfig:
     """Everything a run needs (the CLI's flags, sitl.cli; each documented in ``--help``).
 
@@ -233,15 +252,21 @@ class RunConfig:
     ports ``base_port`` (0: free), ``udp`` on/off, ``udp_base_port`` (None: the flavour's),
     ``udp_waits_for_tcp``, ``stream_rate_hz`` (ArduPilot SRn_* defaults; 0 = streams off until
     asked); or ``pose_from`` URLs. Clock: ``speedup``, ``duration_s`` (sim seconds; None: until
-    stopped). Sensor: ``rate_hz``, ``latency_s``, ``latency_jitter_s``, ``noise`` ('paper', 'off' or a
-    SensorNoise), ``detection_probability``, ``clutter_per_km2``, ``max_range_m``, ``fov_half_deg``
-    (azimuth, elevation half-widths about the boresight; None: all round), ``gimbal`` (parse_gimbal),
+    stopped). Sensor: ``rate_hz``, ``latency_s``, ``latency_jitter_s``, ``noise`` (a profile name
+    of sitl.sensor_model.NOISE_PROFILES: 'paper' per UAV, 'eo-lrf'; 'off': exact detections reporting the
+    paper's sigmas; or a SensorNoise), ``bias`` (the geolocation bias, sitl.sensor_bias: off by default;
+    ``bias_nav_m`` stationary std per axis and ``bias_nav_tau_s`` time constant of the navigation error
+    walk, ``bias_att_mrad`` std of the constant boresight bias), ``detection_probability``,
+    ``clutter_per_km2``, ``max_range_m``, ``fov_half_deg`` (azimuth, elevation half-widths about the
+    boresight; None: all round), ``gimbal`` (parse_gimbal),
     ``detections_clock``, ``sensor_id``. Bus: ``swarm``, ``zenoh``. ``record_dir``; ``origin``.
     """
 
     scenario: str | None = "paper"
     traffic_path: str | None = None
     scenario_vehicles: int | None = None
+    traffic_model: str = "sumo"
+    sumo: SumoSpec = field(default_factory=SumoSpec)
     traffic_duration_s: float | None = None
     seed: int = 0
     traffic_offset_xy_m: tuple[float, float] = (0.0, 0.0)
@@ -266,6 +291,10 @@ class RunConfig:
     latency_s: float = 0.1
     latency_jitter_s: float = 0.0
     noise: str | SensorNoise = "paper"
+    bias: bool = False
+    bias_nav_m: float = 1.5
+    bias_nav_tau_s: float = 60.0
+    bias_att_mrad: float = 1.0
     detection_probability: float = 1.0
     clutter_per_km2: float = 0.0
     max_range_m: float = 5000.0
@@ -282,6 +311,8 @@ class RunConfig:
             raise ValueError(f"scenario={self.scenario!r}, traffic={self.traffic_path!r}: give exactly one")
         if self.scenario is not None and self.scenario not in SCENARIOS:
             raise ValueError(f"scenario={self.scenario!r}: unknown (known: {', '.join(sorted(SCENARIOS))})")
+        if self.traffic_model not in ("sumo", "synthetic"):
+            raise ValueError(f"traffic_model={self.traffic_model!r}: must be 'sumo' or 'synthetic'")
         if self.origin is None and not self.pose_from:
             raise ValueError(
                 "origin=None: only with pose_from (the first vehicle's home); give the ENU origin"
@@ -312,8 +343,19 @@ class RunConfig:
             )
         if not (math.isfinite(self.stream_rate_hz) and 0 <= self.stream_rate_hz <= 50):
             raise ValueError(f"stream_rate_hz={self.stream_rate_hz!r}: must be in [0, 50] Hz")
-        if isinstance(self.noise, str) and self.noise not in ("paper", "off"):
-            raise ValueError(f"noise={self.noise!r}: must be 'paper', 'off' or sigmas R,AZ,EL")
+        if isinstance(self.noise, str) and self.noise != "off" and self.noise not in NOISE_PROFILES:
+            raise ValueError(
+                f"noise={self.noise!r}: must be a profile ({', '.join(NOISE_PROFILES)}), 'off' "
+                "or sigmas R,AZ,EL"
+            )
+        if not isinstance(self.bias, bool):
+            raise ValueError(f"bias={self.bias!r}: must be True (on) or False (off)")
+        for name, positive in (("bias_nav_m", False), ("bias_nav_tau_s", True), ("bias_att_mrad", False)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0 or (
+                positive and v == 0
+            ):
+                raise ValueError(f"{name}={v!r}: must be a finite number {'> 0' if positive else '>= 0'}")
         if self.fov_half_deg is not None:
             az, el = self.fov_half_deg
             if not (0 < az <= 180 and 0 < el <= 90):
@@ -338,12 +380,12 @@ class RunConfig:
         return f"{self.host}:{base + 10 * instance}"
 
     def sensor_model(self, index: int) -> tuple[SensorModel, SensorNoise]:
-        """UAV ``index``'s (0-based) sensor model and the sigmas it reports."""
-        paper = PAPER_NOISE[index] if index < len(PAPER_NOISE) else PAPER_NOISE[0]
-        if self.noise == "paper":
-            applied, reported = paper, paper
-        elif self.noise == "off":
-            applied, reported = NO_NOISE, paper
+        """UAV ``index``'s (0-based) sensor model and the sigmas it reports: a named profile's
+        (sitl.sensor_model.profile_noise) applied and reported; 'off' none applied, the paper's reported."""
+        if self.noise == "off":
+            applied, reported = NO_NOISE, profile_noise("paper", index)
+        elif isinstance(self.noise, str):
+            applied = reported = profile_noise(self.noise, index)
         else:
             applied = reported = self.noise
         fov = {}
@@ -358,6 +400,16 @@ class RunConfig:
             **fov,
         )
         return model, reported
+
+    def bias_params(self) -> BiasParams | None:
+        """The geolocation bias's magnitudes (sitl.sensor_bias.BiasParams), None when ``bias`` is off."""
+        if not self.bias:
+            return None
+        return BiasParams(
+            nav_sigma_m=self.bias_nav_m,
+            nav_tau_s=self.bias_nav_tau_s,
+            attitude_sigma_rad=self.bias_att_mrad * 1e-3,
+        )
 
 
 # ---------------------------------------------------------------- the run
@@ -391,6 +443,11 @@ class Run:
         self.centre_xy_m: tuple[float, float] = ORBIT_CENTRE_XY_M
         self._stop = threading.Event()
         self._started = False
+        self.live = None  # the live SUMO traffic (sitl.traffic.sumo_live), when the town runs on SUMO
+        self._sumo_tmp = None
+        self._truth_written = False
+        self._bias_log: dict[int, list[list[float]]] = {}  # uav_id -> [seq, t_s, x, y, z] per recorded scan
+        self._bias_meta_written = False
 
     # --- lifecycle -----------------------------------------------------------------------------
     def start(self) -> Run:
@@ -403,7 +460,8 @@ class Run:
                 self.centre_xy_m = traffic_centre(self.traffic)
             if cfg.record_dir is not None:
                 self.recorder = RunRecorder(cfg.record_dir)
-                self.recorder.write_truth(self.traffic)
+                if self.live is None:  # live SUMO's truth is written when the run stops
+                    self.recorder.write_truth(self.traffic)
             self.bus = Bus(cfg.zenoh).open()
             if cfg.pose_from:
                 self._start_pose_from()
@@ -412,7 +470,9 @@ class Run:
             for u in self.uavs:
                 self.bus.declare_publisher(u.sensor.key)
                 self.bus.declare_alive(keys.alive_key(cfg.swarm, "sensor", f"uav{u.uav_id}"))
-            on_pub = self.recorder.record_scan if self.recorder is not None else None
+            on_pub = None
+            if self.recorder is not None:
+                on_pub = self._record_scan if cfg.bias else self.recorder.record_scan
             self.loop = SensorLoop([u.sensor for u in self.uavs], self.bus.publish, on_pub)
             if self.recorder is not None:
                 self.recorder.write_meta(self.meta())
@@ -422,10 +482,54 @@ class Run:
         self._started = True
         return self
 
+    def _record_scan(self, scan: Scan) -> None:
+        """Record a scan and keep the navigation bias it was taken with (for meta.json's per-scan log)."""
+        self.recorder.record_scan(scan)
+        if scan.nav_bias_enu is not None:
+            self._bias_log.setdefault(scan.batch.uav_id, []).append(
+                [scan.batch.seq, scan.batch.t_s, *(float(v) for v in scan.nav_bias_enu)]
+            )
+
+    @property
+    def live_sumo(self) -> bool:
+        """Whether this run's traffic is the live SUMO town."""
+        return self.config.scenario == "town" and self.config.traffic_model == "sumo"
+
+    def _build_live_sumo(self):
+        import tempfile
+
+        from sitl.traffic.sumo_live import LiveSumoTraffic, SumoTrafficConfig
+
+        cfg = self.config
+        if cfg.record_dir is not None:
+            work = Path(cfg.record_dir) / "sumo"
+        else:
+            self._sumo_tmp = tempfile.TemporaryDirectory(prefix="groundwatch-sumo-")
+            work = Path(self._sumo_tmp.name)
+        centre = cfg.orbit_centre_xy_m if cfg.orbit_centre_xy_m is not None else ORBIT_CENTRE_XY_M
+        o = cfg.origin
+        live = LiveSumoTraffic(SumoTrafficConfig(
+            network=cfg.sumo.network,
+            vehicles=cfg.scenario_vehicles if cfg.scenario_vehicles is not None else SUMO_TOWN_VEHICLES,
+            inject=cfg.sumo.inject,
+            seed=cfg.seed,
+            duration_s=cfg.duration_s if cfg.duration_s is not None else cfg.traffic_duration_s,
+            step_s=cfg.sumo.step_s,
+            warmup_s=cfg.sumo.warmup_s,
+            centre_enu_m=tuple(centre),
+            offset_enu_m=None if cfg.traffic_offset_xy_m == (0.0, 0.0) else tuple(cfg.traffic_offset_xy_m),
+            origin=None if o is None else (o.lat_deg, o.lon_deg, o.alt_m),
+            work_dir=str(work),
+        ))
+        self.live = live
+        return live.start()
+
     def _build_traffic(self) -> Traffic:
         cfg = self.config
         if cfg.traffic_path is not None:
             return load_traffic(cfg.traffic_path, cfg.origin, cfg.traffic_offset_xy_m)
+        if self.live_sumo:
+            return self._build_live_sumo()
         opts = {}
         if cfg.scenario_vehicles is not None:
             if cfg.scenario != "town":
@@ -452,6 +556,7 @@ class Run:
             seed=cfg.seed,
             traffic_offset_s=traffic_offset_s,
             clock_offset_s=clock_offset_s,
+            bias=cfg.bias_params(),
         )
 
     def _start_emulated(self) -> None:
@@ -552,7 +657,21 @@ class Run:
                 u.source.stop()
         if self.bus is not None:
             self.bus.close()
+        if self.live is not None:
+            self.live.close()
+            if self.config.record_dir is not None and not self._truth_written:
+                self._truth_written = True
+                try:
+                    _LOG.info("live SUMO truth written: %s", self.live.write_truth(self.config.record_dir))
+                except OSError as exc:
+                    _LOG.error("live SUMO truth not written: %s", exc)
+        if self._sumo_tmp is not None:
+            self._sumo_tmp.cleanup()
+            self._sumo_tmp = None
         if self.recorder is not None:
+            if self._started and self.config.bias and not self._bias_meta_written:
+                self.recorder.write_meta(self.meta())  # again, now with the per-scan navigation bias
+                self._bias_meta_written = True
             self.recorder.close()
 
     # --- reporting -----------------------------------------------------------------------------
@@ -574,10 +693,19 @@ class Run:
         return {u.name: dict(u.sensor.stats) for u in self.uavs if u.sensor is not None}
 
     def meta(self) -> dict:
+        """meta.json's content. With the bias on (only then: a bias-free record is as before) it also holds
+        ``bias`` (the magnitudes) and, per UAV, ``bias``: the realisation (``seed_key``, the constant
+        ``attitude_bias_rad`` [d_az, d_el]) and ``nav_bias_per_scan``, one row ``[seq, t_s, x, y, z]`` per
+        recorded scan (``t_s`` as in the batch; ``x, y, z`` ENU m = true - reported position: the placed
+        targets are shifted by about minus it); the rows are filled in when the run stops."""
         cfg = self.config
         o = cfg.origin if not cfg.pose_from else self.uavs[0].source.origin
-        return {
+        out = {
             "scenario": cfg.scenario,
+            "traffic_model": cfg.traffic_model if cfg.scenario == "town" else None,
+            "sumo": None if self.live is None else {
+                "network": cfg.sumo.network.kind, "inject": dict(cfg.sumo.inject), "step_s": cfg.sumo.step_s,
+                "warmup_s": cfg.sumo.warmup_s, "placement": self.live.placement_json()},
             "traffic": cfg.traffic_path,
             "seed": cfg.seed,
             "speedup": cfg.speedup,
@@ -605,3 +733,13 @@ class Run:
                 for u in self.uavs
             ],
         }
+        if cfg.bias:
+            out["bias"] = cfg.bias_params().as_dict()
+            for u, m in zip(self.uavs, out["uavs"], strict=True):
+                if u.sensor is not None and u.sensor.bias is not None:
+                    m["bias"] = {
+                        **u.sensor.bias.as_dict(),
+                        "nav_bias_columns": ["seq", "t_s", "x", "y", "z"],
+                        "nav_bias_per_scan": list(self._bias_log.get(u.uav_id, [])),
+                    }
+        return out

@@ -9,10 +9,25 @@ line of sight in ENU is ``u = (cos el sin az, cos el cos az, sin el)`` and the g
 target is paper eq. 5 mended (COMMON): ``x = x_uav + R cos el sin az, y = y_uav + R cos el cos az``.
 
 Noise is additive Gaussian in (R, az, el) with a :class:`SensorNoise`; the paper's two sensors are
-:data:`PAPER_NOISE` (Section 6.1, ERRATA point 12). A scan keeps targets inside the field of view
-and range, detects each with probability ``detection_probability``, and adds clutter: false
-detections uniform on the ground inside the field of view (a Poisson number of them with a
-density per km^2 over the ground disc the range reaches).
+:data:`PAPER_NOISE` (Section 6.1, ERRATA point 12). Named sensor profiles (DESIGN.md, "Sensor profiles by
+name"; ``groundwatch-sitl run --noise NAME``) are :data:`NOISE_PROFILES`, per UAV through
+:func:`profile_noise`:
+
+- ``paper``: :data:`PAPER_NOISE`, the paper's Section 6.1 sensors, one per UAV: UAV1 sigma_r 10 m,
+  sigma_az = sigma_el 5 mrad; UAV2 sigma_r 10 m, sigma_az 7 mrad, sigma_el 3 mrad (UAVs beyond the
+  second take UAV1's).
+- ``eo-lrf``: :data:`EO_LRF_NOISE`, a current stabilised EO/IR gimbal with a laser range finder, the
+  same for every UAV: sigma_r 1 m (a pulsed eye-safe LRF's range accuracy is of the order of a metre),
+  sigma_az = sigma_el 0.5 mrad (line-of-sight accuracy of a stabilised, boresight-calibrated turret's
+  angle readout). These are representative round figures fixed by DESIGN.md for the profile, not one
+  product's data sheet.
+
+A scan keeps targets inside the field of view and range, detects each with probability
+``detection_probability``, and adds clutter: false detections uniform on the ground inside the field
+of view (a Poisson number of them with a density per km^2 over the ground disc the range reaches).
+
+Errors common to all of a UAV's detections that white noise does not model (the navigation position
+error, the boresight bias) are sitl.sensor_bias's, applied by sitl.sensor_process.
 """
 
 from __future__ import annotations
@@ -25,7 +40,8 @@ import numpy as np
 from payload.maths.frames import NED_TO_ENU  # (3, 3) NED -> ENU, its own inverse
 from payload.maths.measurement import enu_to_spherical, spherical_to_enu
 
-__all__ = ["NED_TO_ENU", "NO_NOISE", "PAPER_NOISE", "Detections", "SensorModel", "SensorNoise", "add_noise",
+__all__ = ["EO_LRF_NOISE", "NED_TO_ENU", "NOISE_PROFILES", "NO_NOISE", "PAPER_NOISE", "Detections",
+           "SensorModel", "SensorNoise", "add_noise", "profile_noise",
            "enu_to_sensor_spherical", "ground_position", "look_at_rotation", "rotation_body_to_ned", "scan",
            "sensor_spherical_to_enu", "sensor_to_enu_rotation", "wrap_angle"]
 
@@ -51,6 +67,26 @@ class SensorNoise:
 
 PAPER_NOISE = (SensorNoise(10.0, 5e-3, 5e-3), SensorNoise(10.0, 7e-3, 3e-3))  # UAV1, UAV2 (Section 6.1)
 NO_NOISE = SensorNoise(0.0, 0.0, 0.0)
+EO_LRF_NOISE = SensorNoise(1.0, 0.5e-3, 0.5e-3)  # stabilised EO/IR gimbal + laser range finder (DESIGN.md)
+
+# Named sensor profiles: name -> the noise of UAV1, UAV2, ... (a UAV beyond the tuple takes the first).
+NOISE_PROFILES: dict[str, tuple[SensorNoise, ...]] = {
+    "paper": PAPER_NOISE,  # Section 6.1, per UAV
+    "eo-lrf": (EO_LRF_NOISE,),  # the same for every UAV
+}
+
+
+def profile_noise(name: str, uav_index: int) -> SensorNoise:
+    """The noise of the named profile (:data:`NOISE_PROFILES`) for UAV ``uav_index`` (0-based: UAV1 is 0);
+    a UAV beyond the profile's list takes its first entry. ValueError names an unknown profile."""
+    try:
+        per_uav = NOISE_PROFILES[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"noise={name!r}: unknown profile (known: {', '.join(NOISE_PROFILES)})") from None
+    i = int(uav_index)
+    if i < 0:
+        raise ValueError(f"uav_index={uav_index!r}: must be >= 0")
+    return per_uav[i] if i < len(per_uav) else per_uav[0]
 
 
 # ---------------------------------------------------------------- rotations

@@ -16,6 +16,18 @@ What one sensor does (issue 4, "The sensor"):
   published (it says "looked, saw nothing").
 - The reported standard deviations are ``reported_noise`` (default: the applied noise), so a
   noise-free run still sends the sigmas the wire requires (> 0).
+- With ``bias`` (a sitl.sensor_bias.BiasParams; default None, off) each UAV carries a geolocation bias
+  (sitl.sensor_bias.UavBias, seeded by ``(seed, uav_id)``, its own random streams): the scan at ``t_k``
+  is generated as if the sensor stood at ``pose.pos_enu + b(t_k)`` (``b`` the navigation error walk,
+  true minus reported position) and the constant attitude bias ``(d_az, d_el)`` is added to every
+  measured azimuth and elevation (clutter included: the whole measurement frame is off). The pose
+  published and recorded stays the reported one, so the payload places targets about ``b`` short of
+  the truth (``truth - b`` exactly when the noise and the attitude bias are off) plus, to first order,
+  ``R cos(el) d_az`` across and ``-R sin(el) d_el`` along the line of sight on the ground. Each
+  :class:`Scan` holds the bias it was taken with (``nav_bias_enu``, ``attitude_bias_rad``). The
+  detection noise's draws are those of the bias-free run (its stream is untouched), except where the
+  shifted position moves a target across a field of view or range limit (then the number of draws
+  changes).
 
 Pose sources: :class:`EmulatedPose` (an emulated vehicle's flight model and a replica of its
 gimbal, which follows the pointing the vehicle is commanded to: the replica and the vehicle's gimbal
@@ -42,6 +54,7 @@ from payload.wire import DetectionBatch, encode_detection_batch
 from sitl.clock import SimClock
 from sitl.flight import FlightPose
 from sitl.gimbal import ARDUPILOT_FLAGS, Gimbal
+from sitl.sensor_bias import BiasParams, UavBias
 from sitl.sensor_model import Detections, SensorModel, SensorNoise, scan, sensor_to_enu_rotation, wrap_angle
 from sitl.traffic.truth import Traffic
 
@@ -145,7 +158,8 @@ class SensorConfig:
     sensor model (noise, pd, FOV, range, clutter); ``reported_noise`` the sigmas sent (None: the
     model's noise); ``seed`` of the sensor's random draws (with uav_id and sensor_id);
     ``traffic_offset_s``: traffic time = UAV time - offset; ``clock_offset_s``: batch ``t_s`` = UAV
-    time + offset (0: boot clock; UNIX time of boot: the SYSTEM_TIME clock).
+    time + offset (0: boot clock; UNIX time of boot: the SYSTEM_TIME clock); ``bias`` the geolocation
+    bias's magnitudes (sitl.sensor_bias.BiasParams; None: no bias, the default).
     """
 
     uav_id: int
@@ -159,6 +173,7 @@ class SensorConfig:
     seed: int = 0
     traffic_offset_s: float = 0.0
     clock_offset_s: float = 0.0
+    bias: BiasParams | None = None
 
     def __post_init__(self) -> None:
         detections_key(self.swarm, self.uav_id)  # KeySpaceError (a ValueError) names a bad uav_id / swarm
@@ -176,6 +191,8 @@ class SensorConfig:
                 raise ValueError(f"{name}={getattr(self, name)!r}: must be finite")
         if not isinstance(self.model, SensorModel):
             raise ValueError(f"model={self.model!r}: must be a sitl.sensor_model.SensorModel")
+        if self.bias is not None and not isinstance(self.bias, BiasParams):
+            raise ValueError(f"bias={self.bias!r}: must be a sitl.sensor_bias.BiasParams or None")
         sig = self.sigmas.as_array()
         if not np.all(sig > 0):
             raise ValueError(
@@ -219,7 +236,9 @@ def canonical_spherical(
 class Scan:
     """One scan as published: the ``batch`` and its encoded ``payload``; the sitl-side ``detections``
     (same order as the batch: truth vehicle ids, clutter flags, true positions (n, 3)); the ``pose``
-    it was taken from; ``t_scan_s`` (UAV clock), ``traffic_t_s`` and ``t_pub_s`` (UAV clock)."""
+    it was taken from; ``t_scan_s`` (UAV clock), ``traffic_t_s`` and ``t_pub_s`` (UAV clock); with the
+    bias on, ``nav_bias_enu`` (3,) m (true - reported position) and ``attitude_bias_rad`` (d_az, d_el) it
+    was taken with (None when off)."""
 
     batch: DetectionBatch
     payload: bytes
@@ -229,6 +248,8 @@ class Scan:
     traffic_t_s: float
     t_pub_s: float
     key: str
+    nav_bias_enu: np.ndarray | None = None
+    attitude_bias_rad: tuple[float, float] | None = None
 
 
 class UavSensor:
@@ -243,6 +264,7 @@ class UavSensor:
         self.pose = pose
         self.key = detections_key(config.swarm, config.uav_id)
         self.rng = np.random.default_rng([config.seed, config.uav_id, config.sensor_id])
+        self.bias = UavBias(config.bias, config.seed, config.uav_id) if config.bias is not None else None
         self._k = math.ceil(start_s * config.rate_hz - 1e-9)
         self._seq = 0
         self._pending: list[tuple[float, int, Scan]] = []
@@ -294,8 +316,16 @@ class UavSensor:
             return None
         traffic_t = t_s - cfg.traffic_offset_s
         st = self.traffic.state_at(traffic_t)
-        det = scan(t_s, st.vehicle_ids, st.pos, pose.pos_enu, cfg.model, self.rng, pose.sensor_to_enu)
-        r, az, el = canonical_spherical(det.range_m, det.azimuth_rad, det.elevation_rad)
+        sensor_pos, nav_b, att_b = pose.pos_enu, None, None
+        if self.bias is not None:  # the sensor really stands at reported + b(t), its angles are off
+            nav_b = self.bias.nav_bias_enu(t_s)
+            att_b = self.bias.attitude_bias_rad
+            sensor_pos = np.asarray(pose.pos_enu, dtype=float) + nav_b
+        det = scan(t_s, st.vehicle_ids, st.pos, sensor_pos, cfg.model, self.rng, pose.sensor_to_enu)
+        az_m, el_m = det.azimuth_rad, det.elevation_rad
+        if att_b is not None:
+            az_m, el_m = az_m + att_b[0], el_m + att_b[1]  # canonical_spherical wraps them back
+        r, az, el = canonical_spherical(det.range_m, az_m, el_m)
         ok = r > 0
         if not ok.all():
             self.stats["dropped_nonpositive_range"] += int((~ok).sum())
@@ -330,6 +360,8 @@ class UavSensor:
             traffic_t,
             t_s + cfg.latency_s + jitter,
             self.key,
+            nav_b,
+            att_b,
         )
 
 

@@ -23,7 +23,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-__all__ = ["SumoError", "make_sumo_scenario", "sumo_available", "sumo_home"]
+__all__ = ["SumoError", "make_sumo_scenario", "run_sumo_tool", "sumo_available", "sumo_env", "sumo_home"]
 
 RUN_TIMEOUT_S = 300.0
 
@@ -60,7 +60,13 @@ def _check(name: str, value, lo: float, hi: float, integer: bool = False):
     return value
 
 
-def _run(cmd: list[str], cwd: Path, env: dict[str, str]) -> None:
+def sumo_env() -> dict[str, str]:
+    """This process's environment with SUMO_HOME set to the installed SUMO."""
+    return dict(os.environ, SUMO_HOME=str(sumo_home()))
+
+
+def run_sumo_tool(cmd: list[str], cwd: Path, env: dict[str, str]) -> None:
+    """Run one of SUMO's programs; SumoError with the command and the end of its output on failure."""
     try:
         proc = subprocess.run(
             cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=RUN_TIMEOUT_S, check=False
@@ -96,7 +102,7 @@ def make_sumo_scenario(
     out.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, SUMO_HOME=str(home))
     net, trips, routes, fcd = "grid.net.xml", "trips.trips.xml", "routes.rou.xml", "fcd.xml"
-    _run(
+    run_sumo_tool(
         [
             str(home / "bin" / "netgenerate"),
             "--grid",
@@ -117,7 +123,7 @@ def make_sumo_scenario(
         env,
     )
     window = duration_s / 2.0
-    _run(
+    run_sumo_tool(
         [
             sys.executable,
             str(home / "tools" / "randomTrips.py"),
@@ -140,7 +146,7 @@ def make_sumo_scenario(
         out,
         env,
     )
-    _run(
+    run_sumo_tool(
         [
             str(home / "bin" / "sumo"),
             "-n",

@@ -256,7 +256,8 @@ def start_swarm(rig: NetnsRig, procs: ProcGroup, closers: list, tmp_path: Path, 
     detections = recorder.bus.subscribe(keys.all_detections_expr(swarm), capacity=100_000)
     record = tmp_path / "record"
     sitl = procs.start("sitl", sitl_cmd(
-        "--scenario", "town", "--vehicles", str(VEHICLES), "--uavs", str(n), "--speedup", str(speedup),
+        "--scenario", "town", "--traffic-model", "synthetic", "--vehicles", str(VEHICLES), "--uavs", str(n),
+        "--speedup", str(speedup),
         "--duration", str(duration_s), "--traffic-duration", str(duration_s + 10), "--seed", "4",
         "--base-port", "0", "--udp-base-port", str(udp_base), "--swarm", swarm,
         "--zenoh-listen", sitl_endpoint, *sum((["--zenoh-connect", e] for e in access), []),

@@ -156,7 +156,8 @@ def _kill_and_restart(procs, tmp_path, kill: str, storm: bool) -> list[tuple[str
     lines: list[str] = []
     try:
         sitl = procs.start("sitl", sitl_cmd(
-            "--scenario", "town", "--vehicles", str(VEHICLES), "--uavs", "2", "--speedup", str(SPEEDUP),
+            "--scenario", "town", "--traffic-model", "synthetic", "--vehicles", str(VEHICLES), "--uavs", "2",
+            "--speedup", str(SPEEDUP),
             "--duration", "600", "--traffic-duration", "600", "--seed", "4", "--base-port", "0",
             "--udp-base-port", str(udp_base), "--swarm", swarm, "--zenoh-listen", loopback(free_tcp_port()),
             *sum((["--zenoh-connect", e] for e in eps), []), "--record", str(record),

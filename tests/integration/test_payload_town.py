@@ -65,6 +65,8 @@ def test_town_three_uavs_one_fused_track_per_vehicle_and_a_peer_killed(procs, tm
             sitl_cmd(
                 "--scenario",
                 "town",
+                "--traffic-model",
+                "synthetic",
                 "--vehicles",
                 str(VEHICLES),
                 "--uavs",
