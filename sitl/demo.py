@@ -8,18 +8,20 @@ multicast scouting off everywhere):
    and connects to uav 1; MAVLink ``udpin`` where its emulated vehicle sends);
 3. the ground link, ``groundwatch-groundlink run --config groundlink.toml`` (connects to both payloads,
    STATUSTEXT to the console and to both emulated autopilots over their TCP ports);
-4. the SITL emulator, ``groundwatch-sitl run --traffic traffic.csv`` (two UAVs on the paper's orbits,
-   paper noise) with ``--record``: the traffic is the ``town`` scenario (``--vehicles`` ordinary drives
-   and the weaving vehicle, present from ``--weaver-start``) plus the paper's route vehicle ``car``
-   (sitl.traffic.scenarios.paper_route), written as a truth CSV the emulator reads.
+4. the SITL emulator, ``groundwatch-sitl run --scenario town`` (two UAVs on the paper's orbits, paper
+   noise) with ``--record``: live SUMO traffic (sitl.traffic.sumo_live) on a small town grid with
+   traffic lights (4 x 4 junctions 220 m apart, two lanes each way), ``--vehicles`` vehicles of the mix
+   kept on it, and one weaving vehicle injected through TraCI (``weaving0``); its truth, the lane
+   changes and the weave's interval are written beside the record when the emulator stops.
 
 Each waits for its ``READY`` line (bounded: ``--ready-timeout``). While the run lasts, the console's
 alert lines are printed as they arrive, prefixed ``ALERT``; this process also listens on Zenoh to the
 fused tracks and the structured alerts. When the emulator ends (``--duration`` sim s at
 ``--speedup``), the rest are stopped and a summary printed: fused tracks seen, fused error against the
 recorded truth (sitl.demo_score), alerts by behaviour and level (console, Zenoh, SQLite record, and the
-STATUSTEXTs the emulated autopilots logged) and whether the weaving vehicle was caught -- as it was:
-the project's default profile often misses weaving at the paper's noise (bench.recognition).
+STATUSTEXTs the emulated autopilots logged), how many alerts were raised and on how many vehicles,
+``worrying alerts: M, on the weaving vehicle: K``, and whether the weaving vehicle was caught -- as it
+was: on real traffic most alerts are false (``python -m bench.alerts`` measures how many).
 
 Exit code 0; 1 if a component failed (exited early, not READY in time, or a non-zero exit when
 stopped); 130 on SIGINT/SIGTERM. Every child runs in its own process group and is stopped by PID in
@@ -44,10 +46,10 @@ from payload import keys, wire
 from payload.adapters.zenoh_bus import Bus, ZenohSettings
 from sitl.demo_procs import Child, ChildError, Children, free_tcp_base, free_tcp_port, free_udp_base, script
 from sitl.demo_score import score_fused, track_label
-from sitl.traffic.scenarios import ORBIT_CENTRE_XY_M, PAPER_VEHICLE_ID, WEAVER_ID, paper_route, town
-from sitl.traffic.truth import read_truth_csv, write_truth_csv
+from sitl.traffic.scenarios import ORBIT_CENTRE_XY_M
+from sitl.traffic.truth import read_truth_csv
 
-__all__ = ["Listener", "build_parser", "groundlink_toml", "main", "payload_toml", "write_traffic"]
+__all__ = ["Listener", "build_parser", "groundlink_toml", "main", "payload_toml", "weaving_vehicles"]
 
 SETTLE_S = 20.0  # traffic seconds before the fused error is scored (initiation, confirmation, fusion)
 DRAIN_S = 3.0  # wall seconds after the emulator ends for the last alerts to arrive
@@ -58,14 +60,24 @@ def _say(msg: str) -> None:
     print(f"demo: {msg}", flush=True)
 
 
-def write_traffic(path: Path, seed: int, vehicles: int, duration_s: float, weaver_start_s: float) -> int:
-    """The demo's traffic as a truth CSV at ``path``: town(``vehicles``, the weaver from
-    ``weaver_start_s``) plus the paper's route vehicle; returns the number of vehicles."""
-    traffic = town(seed, n_vehicles=vehicles, duration_s=duration_s, weaver_start_s=weaver_start_s)
-    car = paper_route(seed, duration_s=max(duration_s, 60.0))
-    traffic = traffic.with_trajectories([car])
-    write_truth_csv(traffic, path)
-    return len(traffic)
+TOWN_SIZE, TOWN_BLOCK_M = 4, 220.0  # the demo's town: 4 x 4 junctions, 220 m blocks (~660 m a side)
+
+
+def weaving_vehicles(record: Path) -> dict[str, tuple[float, float] | None]:
+    """The injected weavers of a live SUMO record (``behaviours.csv``): id -> (t_start, t_end) of the
+    weave, None when it did not happen in full."""
+    import csv
+
+    out: dict[str, tuple[float, float] | None] = {}
+    path = record / "behaviours.csv"
+    if not path.exists():
+        return out
+    with path.open() as fh:
+        for r in csv.DictReader(fh):
+            if r["behaviour"] == "weaving":
+                done = r["status"] == "done" and r["t_start_s"] and r["t_end_s"]
+                out[r["vehicle_id"]] = (float(r["t_start_s"]), float(r["t_end_s"])) if done else None
+    return out
 
 
 def payload_toml(uav: int, swarm: str, udp_port: int, listen: str, connect: list[str], state: Path,
@@ -157,9 +169,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--duration", type=float, default=300.0, metavar="S",
                     help="sim seconds (default 300: the paper's route)")
     ap.add_argument("--speedup", type=float, default=5.0, help="sim clock speed-up (default 5)")
-    ap.add_argument("--vehicles", type=int, default=12, help="ordinary town vehicles (default 12)")
-    ap.add_argument("--weaver-start", type=float, default=20.0, metavar="S",
-                    help="traffic time the weaving vehicle appears (default 20; it weaves 31-55 s later)")
+    ap.add_argument("--vehicles", type=int, default=30,
+                    help="vehicles SUMO keeps on the town's roads (default 30), the weaver besides")
     ap.add_argument("--seed", type=int, default=1, help="seed of the traffic and the sensors (default 1)")
     ap.add_argument("--ready-timeout", type=float, default=60.0, metavar="S",
                     help="wall seconds each process has to print READY (default 60)")
@@ -176,8 +187,6 @@ def _check_args(args: argparse.Namespace) -> None:
             raise ValueError(f"--{name.replace('_', '-')}={v!r}: must be > 0")
     if args.vehicles < 0:
         raise ValueError(f"--vehicles={args.vehicles!r}: must be >= 0")
-    if args.weaver_start < 0:
-        raise ValueError(f"--weaver-start={args.weaver_start!r}: must be >= 0")
 
 
 class Demo:
@@ -214,9 +223,8 @@ class Demo:
     def run(self) -> int:
         a, w = self.args, self.work
         t_wall0 = time.monotonic()
-        n = write_traffic(w / "traffic.csv", a.seed, a.vehicles, a.duration + 10.0, a.weaver_start)
-        _say(f"traffic: town of {a.vehicles} ordinary vehicles + '{WEAVER_ID}' (from t={a.weaver_start:g} s) "
-             f"+ the paper's route vehicle '{PAPER_VEHICLE_ID}': {n} vehicles; work dir {w}")
+        _say(f"traffic: live SUMO, a {TOWN_SIZE} x {TOWN_SIZE} town grid with lights, {a.vehicles} vehicles "
+             f"kept on it and one weaver injected; work dir {w}")
         udp_base, tcp_base = free_udp_base(2), free_tcp_base(2)
         zp = [free_tcp_port() for _ in range(4)]  # payload1, payload2, sitl, ground link
         eps = [f"tcp/127.0.0.1:{p}" for p in zp]
@@ -239,7 +247,10 @@ class Demo:
             listener = Listener(self.swarm, [eps[0], eps[1], eps[3]])
             record = w / "sitl"
             sitl = self._start("sitl", [
-                script("groundwatch-sitl"), "run", "--traffic", str(w / "traffic.csv"),
+                script("groundwatch-sitl"), "run", "--scenario", "town", "--sumo-net", "grid",
+                "--sumo-size", str(TOWN_SIZE), "--sumo-block", str(TOWN_BLOCK_M),
+                "--vehicles", str(a.vehicles),
+                "--inject", "weaving=1",
                 "--orbit-centre", f"{ORBIT_CENTRE_XY_M[0]},{ORBIT_CENTRE_XY_M[1]}", "--uavs", "2",
                 "--speedup", str(a.speedup), "--duration", str(a.duration), "--seed", str(a.seed),
                 "--base-port", str(tcp_base), "--udp-base-port", str(udp_base), "--swarm", self.swarm,
@@ -339,24 +350,37 @@ class Demo:
         on_vehicle = Counter(label_vehicle.get(tr, "no vehicle") for _, tr, _ in self.console_alerts)
         if on_vehicle:
             print("  by vehicle (the fused track's truth): "
-                  + ", ".join(f"{v} {k}" for v, k in sorted(on_vehicle.items())))
-        weaver_tracks = sorted(track_label(t) for t, v in vehicle_of.items() if v == WEAVER_ID)
+                  + ", ".join(f"{v} {k}" for v, k in on_vehicle.most_common(12))
+                  + (", ..." if len(on_vehicle) > 12 else ""))
+        alerted = {v for v in on_vehicle if v != "no vehicle"}
+        print(f"alerts raised: {len(self.console_alerts)}, on {len(alerted)} of the {len(traffic)} vehicles "
+              f"({on_vehicle.get('no vehicle', 0)} on tracks paired with no vehicle)")
+        weavers = weaving_vehicles(record)
+        weaver_tracks = sorted(track_label(t) for t, v in vehicle_of.items() if v in weavers)
+        worrying = [x for x in self.console_alerts if x[0] == "worrying"]
+        print(f"worrying alerts: {len(worrying)}, on the weaving vehicle: "
+              f"{sum(1 for x in worrying if x[1] in weaver_tracks)}")
         weaving = [x for x in self.console_alerts if x[1] in weaver_tracks and x[2] == "weaving"]
         other = [x for x in self.console_alerts if x[1] in weaver_tracks and x[2] != "weaving"]
-        t_weave = self.args.weaver_start + 55.0
-        if not weaver_tracks:
+        weaves = [iv for iv in weavers.values() if iv is not None]
+        if not weavers:
+            verdict = "NO (no weaver in the traffic)"
+        elif not weaves:
+            verdict = "NO (its weave did not happen in full in this run: behaviours.csv)"
+        elif not weaver_tracks:
             verdict = "NO (no fused track of it)"
         elif weaving:
             verdict = f"YES: {weaving[0][0]} weaving alert on track {weaving[0][1]}"
         else:
             others = ", ".join(sorted({b for *_, b in other}))
             verdict = (f"NO: its track(s) {', '.join(weaver_tracks)} raised no weaving alert"
-                       + (f" (other alerts on it: {others})" if other else "")
-                       + ("" if self.args.duration >= t_weave else
-                          f"; the run ended before its weave did (t={t_weave:g} s)"))
+                       + (f" (other alerts on it: {others})" if other else ""))
+        if weaves:
+            print("weave (SUMO's lane changes): " + ", ".join(f"{t0:.1f}-{t1:.1f} s" for t0, t1 in weaves))
         scans = "; ".join(
-            f"uav{u} " + ", ".join(f"{track_label(t)} x{n}" for t, n in sc.pairs[WEAVER_ID].most_common())
-            for u, sc in scores.items() if sc.pairs.get(WEAVER_ID))
+            f"uav{u} " + ", ".join(f"{track_label(t)} x{n}" for w in weavers
+                                   for t, n in sc.pairs.get(w, Counter()).most_common())
+            for u, sc in scores.items() if any(sc.pairs.get(w) for w in weavers))
         print(f"weaving vehicle's fused tracks (scans paired): {scans or 'none'}")
         print(f"weaving vehicle caught: {verdict}")
         print("=" * 78, flush=True)

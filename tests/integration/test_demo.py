@@ -1,6 +1,7 @@
-"""``python -m sitl.demo`` (``make demo``) at a short duration: every component starts as its own process,
-the run ends with exit 0 and the summary, the fused error against truth is the tracker's (well under
-6 m per axis at the paper's noise), and no process the demo started is left behind."""
+"""``python -m sitl.demo`` (``make demo``) at a short duration, on live SUMO traffic: every component
+starts as its own process, the run ends with exit 0 and the summary (with its alert count lines), the
+fused error against truth is the tracker's (well under 6 m per axis at the paper's noise), and no process
+the demo started is left behind."""
 
 from __future__ import annotations
 
@@ -33,7 +34,8 @@ def test_demo_short_run_summary_and_nothing_left_behind(tmp_path):
     assert stopped == {name: 0 for name in pids}
     assert "SUMMARY" in out
     m = re.search(r"tracks: (\d+) fused track ids seen for (\d+) vehicles", out)
-    assert m and int(m.group(1)) >= int(m.group(2)) == 6  # 4 ordinary, the weaver, the paper's car
+    # SUMO keeps 4 on the roads (more pass through in 45 s), and the injected weaver
+    assert m and int(m.group(2)) >= 5 and int(m.group(1)) >= 0.5 * int(m.group(2))
     for u in (1, 2):
         e = re.search(rf"fused error uav{u} .*mean \|dx\| ([\d.]+) m, \|dy\| ([\d.]+) m.*paired (\d+)/(\d+)",
                       out)
@@ -43,6 +45,12 @@ def test_demo_short_run_summary_and_nothing_left_behind(tmp_path):
     a = re.search(r"alerts: (\d+) at the console, (\d+) on Zenoh, (\d+) in the SQLite record", out)
     assert a and int(a.group(1)) == int(a.group(3))  # every recorded alert reached the console
     assert re.search(r"^weaving vehicle caught: (YES|NO)", out, re.M)
+    w = re.search(r"^worrying alerts: (\d+), on the weaving vehicle: (\d+)$", out, re.M)
+    assert w and int(w.group(2)) <= int(w.group(1))
+    worrying = sum(int(k) for k in re.findall(r"^  worrying +\S+ +(\d+)$", out, re.M))
+    assert int(w.group(1)) == worrying
+    r2 = re.search(r"^alerts raised: (\d+), on (\d+) of the (\d+) vehicles", out, re.M)
+    assert r2 and int(r2.group(1)) == int(a.group(1)) and int(r2.group(2)) <= int(r2.group(3))
     assert len(re.findall(r"^ALERT ", out, re.M)) == int(a.group(1))
 
 
