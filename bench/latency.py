@@ -5,6 +5,12 @@ The real chain, each part its own process on loopback (as ``python -m sitl.demo`
 two ``groundwatch-payload`` (track, fuse, publish fused tracks) -> ``groundwatch-groundlink run``
 (recognition, STATUSTEXT) -> ``groundwatch-groundlink console --plain`` (MAVLink UDP on 127.0.0.1).
 
+Why it stays on synthetic traffic: it measures the chain's latency from the moment the rule's evidence
+is complete on the true trajectory, which needs a manoeuvre whose feature can be computed exactly on
+the truth and repeated at known times; SUMO traffic would add association errors to a timing figure.
+The latency of alerts in real traffic, from the end of an injected behaviour to the console, is
+``bench.alerts``' ``latency_s_p50``/``latency_s_p95``.
+
 Traffic (written as a truth CSV, read by the emulator): ``--vehicles`` cars, each on its own
 stadium-shaped circuit near the orbit centre (straight legs East and West joined by left U-turns of
 radius 15 m at 8 m/s), starts staggered; each makes ``--turns`` U-turns 70 s apart (beyond the ground

@@ -29,6 +29,13 @@ Figures:
 - false_alarms_per_hour: alerts of any level per vehicle-hour of normal traffic (worrying separately:
   worrying_per_hour), with the alerts counted by behaviour in the table.
 
+Why it stays on synthetic drives, not SUMO traffic: it measures the recognition chain alone on one
+clean track per vehicle (no association, no other vehicle), against Section 6.3's weave and the
+paper's Table 1 noise, so that a change to the chain is seen apart from the tracker's errors. Its
+figures are in-sample (the default thresholds were chosen on these drives) and do not say how the
+system does in real traffic: ``python -m bench.alerts`` does, through the whole system on live SUMO
+traffic with held-out networks and seeds.
+
 Last line: one JSON object ``{"paper": {...}, "default": {...}}``, each with detection_rate,
 false_alarms_per_hour, worrying_per_hour, latency_s, latency_median_s, decision_lag_s, runs (weaving runs),
 hours (normal vehicle-hours), conversion.

@@ -21,6 +21,12 @@ same measure on a real ``bench.load --speedup 1`` record against its town gave 1
 tracks. The town's vehicles do not interact: some hops at low noise are vehicles driving through
 each other.
 
+Why it stays on the synthetic town: it measures the tracker's association at 1,000 vehicles in
+process, over detection noise swept far past the sensors' (``--sigma``), where a SUMO network of that
+density would be a jam; the non-interacting drives make it an upper bound of crossing-induced hops.
+Hops in real traffic (queues, overtakes, lane changes) are measured by ``python -m bench.alerts``
+(``hops_per_track_minute``), through the real processes on live SUMO traffic.
+
 Last line: one JSON object ``{"by_sigma": {"<sigma>": {"local_hops_per_track_min": .., ...}}, ...}``.
 """
 
