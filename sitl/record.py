@@ -18,6 +18,24 @@
   clock).
 - ``statustext_uav<N>.jsonl``: the STATUSTEXTs each emulated vehicle received (sitl.statustext_log).
 
+With live SUMO traffic (``--scenario town``, sitl.traffic.sumo_live), ``truth.csv`` is written when the
+run stops (the traffic is made as the run goes), with, beside it:
+
+- ``truth_lanes.csv``: ``vehicle_id,t,x,y,speed_mps,heading_deg,edge,lane_index,lateral_offset_m,vtype``
+  at every SUMO step (0.1 s): the vehicle's centre in ENU, SUMO's heading (deg clockwise from North),
+  its edge and lane index, its lateral offset from the lane's centre line (sublane model, m, left
+  positive) and its vehicle type;
+- ``lane_changes.csv``: ``vehicle_id,t,edge,from_lane,to_lane,reason``: SUMO's own lane-change output
+  (``reason`` as SUMO gives it: ``speedGain``, ``keepRight``, ``strategic``, ``traci`` for an injected
+  weave's requested changes, ...);
+- ``behaviours.csv``: ``vehicle_id,behaviour,t_start_s,t_end_s,status,params``: each injected behaviour
+  (the behaviour library's names), its truth interval, ``status`` ``done`` (it happened in full),
+  ``partial`` or ``failed`` (empty interval), and its drawn parameters and what SUMO did (JSON);
+- ``network.net.xml``: the SUMO network the traffic ran on, and ``network.json``: its placement in ENU
+  (``offset_enu_m``: ENU = network coordinates + offset for a network without geo-reference, as
+  ``--traffic-offset`` states it; ``enu_from_net_matrix``/``enu_from_net_offset_m``: the affine fit of
+  a geo-referenced network's projection about the swarm origin); ``sumo/`` SUMO's own files.
+
 Rows are flushed after each scan, so a run stopped by a signal leaves complete lines.
 """
 
