@@ -148,6 +148,7 @@ class GroundLinkApp:
         use_bus: bool = True,
     ):
         self.config = config
+        self.road_map = None  # the [map] RoadMap (payload.adapters.road_map), set by the CLI; unused yet
         self.log = logger if logger is not None else logging.getLogger(LOGGER_NAME)
         self.notifier = notifier if notifier is not None else Notifier()
         self.wall = wall
@@ -579,6 +580,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         config = load_config(args.config, overrides_from_args(args))
+        road_map = config.map.load(config.origin)  # read, placed and checked now: refused at start
     except ConfigError as err:
         print(f"groundwatch-groundlink: configuration refused: {err}", file=sys.stderr, flush=True)
         return EXIT_CONFIG
@@ -588,6 +590,12 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_OK
     log = setup_logging(config.process.log_level)
     app = GroundLinkApp(config, logger=log)
+    app.road_map = road_map
+    if road_map is not None:
+        x0, y0, x1, y1 = road_map.lanes.bounds
+        log.info("map %s: %d lanes over ENU x %.0f..%.0f m, y %.0f..%.0f m (%s)", road_map.path,
+                 len(road_map.lanes), x0, x1, y0, y1,
+                 "its projection" if road_map.placement.geo else "placed by map.offset_enu_m")
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, app.request_stop)
     log.info("groundwatch-groundlink starting: swarm %s, config %s", config.swarm.name,

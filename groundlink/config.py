@@ -12,6 +12,7 @@ Sections and what reads them::
     [tracks]       timeout_s                                when a track is closed (message time)
     [record]       path, decimate_s                         groundlink.record.Record
     [process]      status_interval_s, log_level
+    [map]          file, offset_enu_m                       the road map, optional (payload.config.MapSection)
 
 Every field has a default except ``record.path`` and at least one MAVLink destination (``mavlink.gcs_urls``
 or ``mavlink.uavs``). Unknown sections and fields are refused. A refusal is a
@@ -35,6 +36,7 @@ from groundlink.profile import load_profile
 from payload.adapters.mavlink_signing import SigningSettings
 from payload.config import (
     ConfigError,
+    MapSection,
     OriginSection,
     ZenohSection,
     check_bool,
@@ -308,6 +310,7 @@ class Config:
     alerts: AlertsSection = field(default_factory=AlertsSection)
     tracks: TracksSection = field(default_factory=TracksSection)
     process: ProcessSection = field(default_factory=ProcessSection)
+    map: MapSection = field(default_factory=MapSection)
 
 
 _SECTIONS: dict[str, type] = {
@@ -320,6 +323,7 @@ _SECTIONS: dict[str, type] = {
     "tracks": TracksSection,
     "record": RecordSection,
     "process": ProcessSection,
+    "map": MapSection,
 }
 
 

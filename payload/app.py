@@ -186,6 +186,7 @@ class PayloadApp:
         self._link_factory = link_factory if link_factory is not None else _default_link
         self._stop = threading.Event()
         self.counters = Counters()
+        self.road_map = None  # the [map] RoadMap (payload.adapters.road_map), set by the CLI; unused yet
         self._statustext_rate = RateLimiter(config.mavlink.statustext_interval_s, wall)
         self._refusal_log_rate = RateLimiter(config.process.status_interval_s, wall)
         o = config.origin

@@ -79,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         config = load_config(args.config, overrides_from_args(args))
+        road_map = config.map.load(config.origin)  # read, placed and checked now: refused at start
     except ConfigError as err:
         print(f"groundwatch-payload: configuration refused: {err}", file=sys.stderr, flush=True)
         return EXIT_CONFIG
@@ -89,6 +90,12 @@ def main(argv: list[str] | None = None) -> int:
     from payload.app import PayloadApp  # after logging, so that start-up messages are formatted
 
     app = PayloadApp(config, logger=log)
+    app.road_map = road_map
+    if road_map is not None:
+        x0, y0, x1, y1 = road_map.lanes.bounds
+        log.info("map %s: %d lanes over ENU x %.0f..%.0f m, y %.0f..%.0f m (%s)", road_map.path,
+                 len(road_map.lanes), x0, x1, y0, y1,
+                 "its projection" if road_map.placement.geo else "placed by map.offset_enu_m")
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, app.request_stop)
     log.info("groundwatch-payload starting: uav %d, swarm %s, config %s", config.uav.id, config.uav.swarm,

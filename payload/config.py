@@ -12,6 +12,7 @@ Sections and what reads them::
     [tracker]  TrackerConfig fields              payload.tracking.tracker
     [fusion]   FusionConfig fields, enabled      payload.tracking.track_fusion
     [process]  status_interval_s, log_level, state_directory, ...
+    [map]      file, offset_enu_m                the road map (payload.adapters.road_map), optional
 
 Every field has a default except ``uav.id`` and ``mavlink.url``; numbers are bounded (the [tracker]
 and [fusion] ones that their dataclasses only ask to be positive by ``_UPPER``); unknown sections and
@@ -48,6 +49,7 @@ __all__ = [
     "Config",
     "ConfigError",
     "FusionSection",
+    "MapSection",
     "MavlinkSection",
     "OriginSection",
     "PoseSection",
@@ -439,6 +441,47 @@ class FusionSection:
 
 
 @dataclass(frozen=True)
+class MapSection:
+    """``[map]``: the road map, optional (DESIGN.md "The road map"): ``file`` a SUMO network
+    (``.net.xml``; empty: no map) and ``offset_enu_m`` ``[X, Y]`` (ENU = network coordinates + offset) for
+    a network without geo-reference (``[]`` or unset: none); a geo-referenced one is placed by its own
+    projection about ``[origin]`` and takes no offset. The file is read, placed and checked by :meth:`load`
+    (payload.adapters.road_map), which the processes call at start (and ``--check``)."""
+
+    file: str = ""
+    offset_enu_m: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        check_str("map.file", self.file)
+        if isinstance(self.offset_enu_m, list | tuple) and len(self.offset_enu_m) == 0:
+            object.__setattr__(self, "offset_enu_m", None)  # [] in TOML: no offset
+        if self.offset_enu_m is not None:
+            v = self.offset_enu_m
+            if (not isinstance(v, list | tuple) or len(v) != 2
+                    or not all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+                               for x in v)):
+                raise ConfigError("map.offset_enu_m", v, "must be [X, Y], two finite numbers (metres)")
+            if max(abs(x) for x in v) > 1.0e6:
+                raise ConfigError("map.offset_enu_m", v, "must be within 1,000 km of the origin")
+            object.__setattr__(self, "offset_enu_m", (float(v[0]), float(v[1])))
+            if not self.file:
+                raise ConfigError("map.offset_enu_m", v, "given without map.file")
+
+    def load(self, origin: OriginSection):
+        """The placed :class:`payload.adapters.road_map.RoadMap`, or None without ``file``; ConfigError
+        with the reason for a map that is missing, not a SUMO network, needs an offset it lacks (or has
+        one it must not: a geo-referenced network), or lies far from the origin."""
+        if not self.file:
+            return None
+        from payload.adapters.road_map import MapError, load_road_map
+
+        try:
+            return load_road_map(self.file, (origin.lat_deg, origin.lon_deg, origin.alt_m), self.offset_enu_m)
+        except MapError as exc:
+            raise ConfigError("map.file", self.file, exc.reason) from None
+
+
+@dataclass(frozen=True)
 class ProcessSection:
     """``[process]``: ``status_interval_s`` between status lines (wall s); ``log_level``;
     ``state_directory`` holding the boot counter that keeps track ids unique across restarts
@@ -471,6 +514,7 @@ class Config:
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     fusion: FusionSection = field(default_factory=FusionSection)
     process: ProcessSection = field(default_factory=ProcessSection)
+    map: MapSection = field(default_factory=MapSection)
 
     @property
     def state_path(self) -> Path | None:
@@ -489,6 +533,7 @@ _SECTIONS: dict[str, type] = {
     "tracker": TrackerConfig,
     "fusion": FusionSection,
     "process": ProcessSection,
+    "map": MapSection,
 }
 _REQUIRED = (("uav", "id"), ("mavlink", "url"))
 

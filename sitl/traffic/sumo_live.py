@@ -14,8 +14,9 @@ around it. Asking for an earlier time than the last step reads the history.
 
 **Positions.** SUMO's position is the front bumper; the truth here is the vehicle's centre
 (``front - length/2 * (sin angle, cos angle)``, angle clockwise from North), in ENU through the
-network's placement (sitl.traffic.sumo_net.Placement: ENU = network (x, y) + offset for a network
-without geo-reference; the affine fit of its projection about the swarm origin for one with it).
+network's placement (payload.adapters.road_map.Placement, the payload's and the ground link's own:
+ENU = network (x, y) + offset for a network without geo-reference, the offset putting its centre on
+``centre_enu_m`` unless given; the affine fit of its projection about the swarm origin for one with it).
 
 **Demand.** ``vehicles`` vehicles are kept on the network: each second of SUMO time the deficit (up
 to a twentieth of the target at once) is filled with vehicles of the mix on routes drawn from a
@@ -46,8 +47,9 @@ from pathlib import Path
 
 import numpy as np
 
+from payload.adapters.road_map import Placement, placement_of, read_network
 from sitl.traffic.sumo_behaviours import BEHAVIOURS, Injected, make_behaviour
-from sitl.traffic.sumo_net import NetworkSpec, Placement, make_network, network_placement
+from sitl.traffic.sumo_net import NetworkSpec, make_network
 from sitl.traffic.sumo_vtypes import ACTOR_TYPE, VTYPE_SHARES, write_vtypes
 from sitl.traffic.truth import Traffic, TrafficState, Trajectory, finite_difference
 
@@ -176,25 +178,22 @@ class LiveSumoTraffic:
         self._n_added = 0
         self._actors: list[tuple[float, Injected, str]] = []  # (insert SUMO time, behaviour, route id)
         self._next_fill_s = 0.0
-        self._A = np.eye(2)
-        self._b = np.zeros(2)
         self.stats = {"steps": 0, "inserted": 0, "insert_failed": 0, "teleports": 0}
         self.vehicle_ids = np.zeros(0, dtype=object)
 
     # --- lifecycle ---------------------------------------------------------------------------------
     def start(self) -> LiveSumoTraffic:
         import libsumo
-        import sumolib
 
         cfg = self.config
         self.work.mkdir(parents=True, exist_ok=True)
         self.net_path = make_network(cfg.network, self.work)
-        self.placement = network_placement(self.net_path, cfg.centre_enu_m, cfg.offset_enu_m)
-        self._net = sumolib.net.readNet(str(self.net_path), withInternal=False)
-        if self.placement.geo and cfg.offset_enu_m is None:
-            self._fit_projection()
-        else:
-            self._b = np.asarray(self.placement.offset_enu_m, dtype=float)
+        self._net = read_network(self.net_path)
+        offset = cfg.offset_enu_m
+        if offset is None and not self._net.hasGeoProj():
+            x0, y0, x1, y1 = self._net.getBoundary()
+            offset = (cfg.centre_enu_m[0] - (x0 + x1) / 2, cfg.centre_enu_m[1] - (y0 + y1) / 2)
+        self.placement = placement_of(self._net, cfg.origin, offset)
         vtypes = write_vtypes(self.work / "vtypes.add.xml")
         args = [
             "sumo",
@@ -252,42 +251,19 @@ class LiveSumoTraffic:
                     self._ls = None
 
     # --- placement ---------------------------------------------------------------------------------
-    def _fit_projection(self) -> None:
-        """ENU ~= A (x, y) + b, least squares over a 5 x 5 grid of the network's bounds projected
-        to geodetic by the network's own projection (sumolib, pyproj) and to ENU about the swarm
-        origin by pymap3d; a conformal projection over a town is affine to well under a centimetre."""
-        import pymap3d
-
-        if self.config.origin is None:
-            raise ValueError("a geo-referenced network needs the swarm's geodetic origin")
-        xmin, ymin, xmax, ymax = self.placement.bounds
-        gx, gy = np.meshgrid(np.linspace(xmin, xmax, 5), np.linspace(ymin, ymax, 5))
-        pts = np.column_stack([gx.ravel(), gy.ravel()])
-        lonlat = np.array([self._net.convertXY2LonLat(float(x), float(y)) for x, y in pts])
-        e, n, _ = pymap3d.geodetic2enu(
-            lonlat[:, 1], lonlat[:, 0], np.full(len(pts), self.config.origin[2]), *self.config.origin
-        )
-        M = np.column_stack([pts, np.ones(len(pts))])
-        sol, *_ = np.linalg.lstsq(M, np.column_stack([e, n]), rcond=None)
-        self._A, self._b = sol[:2].T, sol[2]
-        resid = np.abs(M @ sol - np.column_stack([e, n])).max()
-        self.fit_residual_m = float(resid)
-
     def to_enu(self, xy: np.ndarray) -> np.ndarray:
         """Network (x, y) (n, 2) -> ENU (n, 2)."""
-        return np.asarray(xy, dtype=float) @ self._A.T + self._b
+        return self.placement.to_enu(xy)
+
+    @property
+    def fit_residual_m(self) -> float:
+        return self.placement.fit_residual_m
 
     def placement_json(self) -> dict:
+        """``network.json``: the placement, with ``offset_enu_m`` (ENU = network + offset) when it is one."""
         d = self.placement.as_json()
-        d.update(
-            enu_from_net_matrix=self._A.round(9).tolist(),
-            enu_from_net_offset_m=self._b.round(4).tolist(),
-            rule="ENU = matrix @ (x, y) + offset"
-            if self.placement.geo and self.config.offset_enu_m is None
-            else "ENU = (x, y) + offset_enu_m",
-        )
-        if hasattr(self, "fit_residual_m"):
-            d["projection_fit_residual_m"] = self.fit_residual_m
+        if not self.placement.geo:
+            d["offset_enu_m"] = [round(float(v), 4) for v in self.placement.offset_m]
         return d
 
     # --- demand -----------------------------------------------------------------------------------

@@ -14,9 +14,8 @@ and, with ``lights``, traffic lights guessed at its junctions (``--tls.guess``).
 for an OSM extract is ``netconvert --osm-files map.osm -o map.net.xml --geometry.remove --ramps.guess
 --junctions.join --tls.guess-signals --tls.discard-simple --tls.join`` (what :func:`convert_osm` runs).
 
-:func:`network_placement`: the offset that puts a network's centre on an ENU point (ENU = network
-coordinates + offset, the convention of ``groundwatch-sitl run --traffic-offset``), and whether the
-network carries a geo-reference (``<location projParameter>`` other than ``!``). :func:`write_small_osm`
+The placement of a network in the swarm's ENU frame is the payload's own
+(payload.adapters.road_map.placement_of: ENU = network + offset, or its projection). :func:`write_small_osm`
 writes a hand-made OSM extract (a few streets of a small town, one of them two-lane each way) for the
 tests of the OSM path. References: SUMO documentation, "netgenerate", "netconvert", "OpenStreetMap
 import", "Simulation/SublaneModel".
@@ -31,15 +30,7 @@ from pathlib import Path
 
 from sitl.traffic.sumo_scenario import SumoError, run_sumo_tool, sumo_env, sumo_home
 
-__all__ = [
-    "NETWORK_KINDS",
-    "NetworkSpec",
-    "Placement",
-    "convert_osm",
-    "make_network",
-    "network_placement",
-    "write_small_osm",
-]
+__all__ = ["NETWORK_KINDS", "NetworkSpec", "convert_osm", "make_network", "write_small_osm"]
 
 NETWORK_KINDS = ("grid", "spider", "rand")
 
@@ -83,19 +74,6 @@ class NetworkSpec:
                 raise ValueError(
                     f"{name}={v!r}: must be {'an integer' if integer else 'a number'} in [{lo}, {hi}]"
                 )
-
-
-@dataclass(frozen=True)
-class Placement:
-    """A network in the swarm's ENU frame: ENU = network (x, y) + ``offset_enu_m``; ``geo`` is whether
-    the network carries a projection; ``bounds`` its (xmin, ymin, xmax, ymax) in network coordinates."""
-
-    offset_enu_m: tuple[float, float]
-    geo: bool
-    bounds: tuple[float, float, float, float]
-
-    def as_json(self) -> dict:
-        return {"offset_enu_m": list(self.offset_enu_m), "geo": self.geo, "bounds_net_m": list(self.bounds)}
 
 
 def _common(spec: NetworkSpec) -> list[str]:
@@ -179,27 +157,6 @@ def convert_osm(osm_path: str | Path, net_path: str | Path) -> Path:
     if not net.is_file():
         raise SumoError(f"netconvert wrote no {net}")
     return net
-
-
-def network_placement(
-    net_path: str | Path, centre_enu_m: tuple[float, float], offset_enu_m: tuple[float, float] | None = None
-) -> Placement:
-    """Where ``net_path`` lies in ENU: ``offset_enu_m`` if given, else the offset that puts the network's
-    bounding-box centre on ``centre_enu_m``. A ValueError names a network sumolib cannot read."""
-    import sumolib
-
-    try:
-        net = sumolib.net.readNet(str(net_path), withInternal=False)
-    except Exception as exc:  # sumolib raises what its XML parser raises
-        raise ValueError(f"network={str(net_path)!r}: not a SUMO network ({exc})") from None
-    xmin, ymin, xmax, ymax = net.getBoundary()
-    if offset_enu_m is None:
-        offset_enu_m = (centre_enu_m[0] - (xmin + xmax) / 2, centre_enu_m[1] - (ymin + ymax) / 2)
-    return Placement(
-        (float(offset_enu_m[0]), float(offset_enu_m[1])),
-        bool(net.hasGeoProj()),
-        (float(xmin), float(ymin), float(xmax), float(ymax)),
-    )
 
 
 _OSM_NODES = (  # id, lat, lon: a small town's few streets (hand-made, ~600 m x 450 m)

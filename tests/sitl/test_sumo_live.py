@@ -54,7 +54,7 @@ def test_detections_invert_to_sumo_own_positions(tmp_path):
         )  # published at the scan time, when SUMO has just reached it
         sensor = UavSensor(cfg, live, EmulatedPose(flight, Gimbal(FixedPointing(0.0, 0.0, True)), clock))
         checked = 0
-        offset = np.asarray(live.placement.offset_enu_m)
+        offset = np.asarray(live.placement.offset_m)
         while clock.now_s() < 30.0:
             clock.step(0.5)
             for sc in sensor.due(clock.now_s()):
@@ -122,7 +122,7 @@ def test_injected_weaves_appear_in_sumo_lane_change_truth(tmp_path):
     # ordinary vehicles change lanes too, for SUMO's own reasons
     assert any("traci" not in c["reason"] for c in changes)
     placement = json.loads((tmp_path / "rec" / "network.json").read_text())
-    assert placement["offset_enu_m"] == pytest.approx(list(live.placement.offset_enu_m))
+    assert placement["offset_enu_m"] == pytest.approx(list(live.placement.offset_m))
     assert (tmp_path / "rec" / "network.net.xml").is_file()
 
 
