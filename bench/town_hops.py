@@ -27,6 +27,14 @@ density would be a jam; the non-interacting drives make it an upper bound of cro
 Hops in real traffic (queues, overtakes, lane changes) are measured by ``python -m bench.alerts``
 (``hops_per_track_minute``), through the real processes on live SUMO traffic.
 
+``--traffic sumo [--network grid|spider|rand|NET.net.xml]``: the same on live SUMO traffic
+(sitl.traffic.sumo_live: ``--vehicles`` kept on the network, SUMO's queues, lights, overtakes and lane
+changes, no injected behaviour; vehicles come and go), with ``ids_per_vehicle`` (:func:`ids_per_vehicle`)
+beside the hop rates. Measured (2026-12-24, ``--traffic sumo --vehicles 80 --duration 240 --seed 1``,
+grid, 33 s): clear hops per track-minute local / fused 0.16 / 0.18 at 1 m, 0.62 / 0.63 at 2.5 m, 1.25 /
+1.29 at 5 m; ids per vehicle 1.7 / 1.8, 2.4 / 2.6, 2.9 / 3.1. The grid and seed 1 are the
+development set of bench.alerts (bench.alert_scoring): tune on them, report held-out networks apart.
+
 Last line: one JSON object ``{"by_sigma": {"<sigma>": {"local_hops_per_track_min": .., ...}}, ...}``.
 """
 
@@ -77,6 +85,7 @@ def clear_hops(tracks: dict[int, dict[int, np.ndarray]], truth_pos: np.ndarray, 
 def detections(rng: np.random.Generator, pos: np.ndarray, sigma_m: float, centre_rad: float,
                lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One scan's detections of the vehicles at ``pos`` (n, 2) and clutter in the box lo..hi: z, R."""
+    pos = pos[pos[:, 0] < ABSENT_M / 2]  # vehicles on the road
     seen = pos[rng.random(pos.shape[0]) < PD]
     R = ground_error_covariances(rng, seen.shape[0], sigma_m, (centre_rad - 0.3, centre_rad + 0.3))
     z = seen + (np.linalg.cholesky(R) @ rng.standard_normal((seen.shape[0], 2, 1)))[:, :, 0]
@@ -97,10 +106,60 @@ def town_truth(seed: int, n_vehicles: int, traffic_s: float, t: np.ndarray
     return truth, truth.reshape(-1, 2).min(axis=0), truth.reshape(-1, 2).max(axis=0)
 
 
-def run(n_vehicles: int, duration_s: float, sigma_m: float, n_uavs: int, seed: int) -> dict:
-    """Hop rates of UAV 1's local and fused tracks (module doc)."""
+ABSENT_M = 1.0e9  # where a vehicle not on the road at a scan is put in the truth array
+
+
+def sumo_truth(network: str, seed: int, n_vehicles: int, t: np.ndarray, work_dir: str
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Live SUMO traffic (sitl.traffic.sumo_live: ``n_vehicles`` kept on a ``network`` of
+    sitl.traffic.sumo_net's kinds, no injected behaviour) at the scan times ``t``: positions (K, N, 2)
+    of every vehicle that drove (``ABSENT_M`` away when not on the road), and the box lo, hi."""
+    from sitl.traffic.sumo_live import LiveSumoTraffic, SumoTrafficConfig
+    from sitl.traffic.sumo_net import NetworkSpec
+
+    cfg = SumoTrafficConfig(network=NetworkSpec(kind=network, seed=seed), vehicles=n_vehicles, seed=seed,
+                            duration_s=float(t[-1]) + 1.0, work_dir=work_dir, centre_enu_m=(1000.0, 700.0))
+    live = LiveSumoTraffic(cfg).start()
+    try:
+        states = [live.state_at(float(tk)) for tk in t]
+    finally:
+        live.close()
+    ids = sorted({v for st in states for v in st.vehicle_ids})
+    col = {v: j for j, v in enumerate(ids)}
+    truth = np.full((len(t), len(ids), 2), ABSENT_M)
+    for k, st in enumerate(states):
+        truth[k, [col[v] for v in st.vehicle_ids]] = st.pos
+    present = truth[truth[..., 0] < ABSENT_M / 2]
+    return truth, present.min(axis=0), present.max(axis=0)
+
+
+def ids_per_vehicle(tracks: dict[int, dict[int, np.ndarray]], truth_pos: np.ndarray, near_m: float = NEAR_M,
+                    min_scans: int = 2 * STEP_SCANS) -> float | None:
+    """Distinct track ids per truth vehicle: each track's sample at every ``STEP_SCANS``-th scan is given to
+    the vehicle within ``near_m`` nearest it; a vehicle counts the tracks given to it at least twice, over
+    the vehicles given any (each seen for ``min_scans`` scans or more)."""
+    per: dict[int, dict[int, int]] = defaultdict(lambda: defaultdict(int))
+    for tid, scans in tracks.items():
+        for k in sorted(scans)[::STEP_SCANS]:
+            d = np.hypot(*(truth_pos[k] - scans[k]).T)
+            j = int(np.argmin(d))
+            if d[j] < near_m:
+                per[j][tid] += 1
+    present = (truth_pos[..., 0] < ABSENT_M / 2).sum(axis=0)
+    counts = [sum(1 for n in tids.values() if n >= 2) for j, tids in per.items() if present[j] >= min_scans]
+    counts = [c for c in counts if c > 0]
+    return round(float(np.mean(counts)), 3) if counts else None
+
+
+def run(n_vehicles: int, duration_s: float, sigma_m: float, n_uavs: int, seed: int,
+        truth_lo_hi: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> dict:
+    """Hop rates of UAV 1's local and fused tracks (module doc); ``truth_lo_hi`` (positions (K, N, 2) at the
+    scan times and the clutter box) replaces the synthetic town (e.g. :func:`sumo_truth`)."""
     t = np.arange(0.0, duration_s, T)
-    truth, lo, hi = town_truth(seed, n_vehicles, duration_s + 10.0, t)
+    if truth_lo_hi is None:
+        truth, lo, hi = town_truth(seed, n_vehicles, duration_s + 10.0, t)
+    else:
+        truth, lo, hi = truth_lo_hi
     uavs = list(range(1, n_uavs + 1))
     rngs = {u: np.random.default_rng([seed, u, int(1000 * sigma_m)]) for u in uavs}
     trackers = {u: Tracker(ids=TrackIdAllocator(uav_id=u, boot=0)) for u in uavs}
@@ -128,6 +187,7 @@ def run(n_vehicles: int, duration_s: float, sigma_m: float, n_uavs: int, seed: i
     for name, tracks in (("local", local), ("fused", fused)):
         h, m = clear_hops(tracks, truth)
         res[f"{name}_hops_per_track_min"] = round(h / m, 3) if m > 0 else None
+        res[f"{name}_ids_per_vehicle"] = ids_per_vehicle(tracks, truth)
         res[f"{name}_hops"], res[f"{name}_track_min"], res[f"{name}_ids"] = h, round(m, 1), len(tracks)
     return res
 
@@ -139,6 +199,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sigma", default="1,2.5,5", help="detection error scales, m, comma-separated")
     ap.add_argument("--uavs", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--traffic", choices=("town", "sumo"), default="town",
+                    help="the synthetic town (default) or live SUMO traffic (--vehicles kept on the network)")
+    ap.add_argument("--network", default="grid", help="with --traffic sumo: grid, spider, rand or a .net.xml")
     a = ap.parse_args(argv)
     try:
         sigmas = [float(s) for s in a.sigma.split(",")]
@@ -153,13 +216,21 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench.town_hops: {bad[0][0]}={bad[0][1]!r}: out of range", file=sys.stderr)
         return 2
     by_sigma = {}
+    truth = None
+    if a.traffic == "sumo":
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="town-hops-sumo-") as work:
+            truth = sumo_truth(a.network, a.seed, a.vehicles, np.arange(0.0, a.duration, T), work)
     for s in sigmas:
-        print(f"town_hops: sigma {s:g} m: {a.vehicles} vehicles, {a.duration:g} s, {a.uavs} UAVs ...",
-              file=sys.stderr, flush=True)
-        by_sigma[f"{s:g}"] = r = run(a.vehicles, a.duration, s, a.uavs, a.seed)
+        print(f"town_hops: sigma {s:g} m: {a.vehicles} vehicles ({a.traffic}), {a.duration:g} s, "
+              f"{a.uavs} UAVs", file=sys.stderr, flush=True)
+        by_sigma[f"{s:g}"] = r = run(a.vehicles, a.duration, s, a.uavs, a.seed, truth)
         print(f"  local {r['local_hops_per_track_min']} / fused {r['fused_hops_per_track_min']} clear hops "
-              f"per track-minute ({r['local_ids']} local ids, {r['fused_ids']} fused)", flush=True)
-    summary = {"by_sigma": by_sigma, "vehicles": a.vehicles, "duration_s": a.duration, "uavs": a.uavs}
+              f"per track-minute ({r['local_ids']} local ids, {r['fused_ids']} fused; ids per vehicle "
+              f"{r['local_ids_per_vehicle']} / {r['fused_ids_per_vehicle']})", flush=True)
+    summary = {"by_sigma": by_sigma, "vehicles": a.vehicles, "duration_s": a.duration, "uavs": a.uavs,
+               "traffic": a.traffic, "network": a.network if a.traffic == "sumo" else None}
     print(json.dumps(summary))
     return 0
 

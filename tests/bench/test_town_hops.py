@@ -44,3 +44,30 @@ def test_bad_arguments_are_refused(capsys):
     assert main(["--sigma", "0"]) == 2
     assert main(["--duration", "1"]) == 2
     assert "out of range" in capsys.readouterr().err
+
+
+def test_ids_per_vehicle_counts_the_tracks_each_vehicle_was_given():
+    from bench.town_hops import ids_per_vehicle
+
+    K = 6 * STEP_SCANS
+    truth = _truth(K)
+    first = {k: truth[k, 0] + 1.0 for k in range(3 * STEP_SCANS)}  # vehicle 0's first track, then lost
+    second = {k: truth[k, 0] - 1.0 for k in range(3 * STEP_SCANS, K)}  # and a new one on it
+    whole = {k: truth[k, 1] for k in range(K)}  # vehicle 1: one track throughout
+    assert ids_per_vehicle({1: first, 2: second, 3: whole}, truth) == 1.5
+    far = {k: truth[k, 1] + 50.0 for k in range(K)}  # near no vehicle: given to none
+    assert ids_per_vehicle({3: whole, 4: far}, truth) == 1.0
+
+
+def test_sumo_truth_and_a_run_on_it(tmp_path):
+    from bench.town_hops import ABSENT_M, T, run, sumo_truth
+
+    t = np.arange(0.0, 30.0, T)
+    truth, lo, hi = sumo_truth("grid", 0, 12, t, str(tmp_path))
+    assert truth.shape[0] == len(t) and truth.shape[1] >= 12
+    on_road = truth[..., 0] < ABSENT_M / 2
+    assert on_road.sum(axis=1).min() >= 10  # the vehicles SUMO keeps on the roads at every scan
+    assert np.all(lo < hi) and np.all(truth[on_road] >= lo - 1e-9) and np.all(truth[on_road] <= hi + 1e-9)
+    r = run(12, 30.0, 1.0, 2, 0, (truth, lo, hi))
+    assert r["local_ids"] >= 8 and r["local_hops_per_track_min"] is not None
+    assert 1.0 <= r["local_ids_per_vehicle"] <= 3.0
