@@ -25,8 +25,9 @@ library's (groundlink/behaviours/default.toml):
 - ``circling``: twice round the same block: the vehicle's route becomes the shortest loop from its
   edge back to it (150-1,500 m, not through a turnaround), twice, then on to its destination; the
   interval runs from leaving the edge to coming back onto it the second time.
-- ``loitering``: a stop on the road where traffic does not stop (a parking stop mid-edge, 20-60 s),
-  then crawling at 1.5-3 m/s for 15-40 s; the interval runs from the stop's start to the crawl's end.
+- ``loitering``: a stop on the road where traffic does not stop (a parking stop mid-edge, 90-240 s:
+  longer than a light or a queue makes anyone wait), then crawling at 1.5-3 m/s for 30-60 s; the
+  interval runs from the stop's start to the crawl's end.
 - ``erratic-speed``: for 30-60 s, a new target speed every 3-8 s drawn in 0.3-1.15 of the lane's
   limit (``vehicle.setSpeed``; SUMO keeps its acceleration limits and safe following).
 
@@ -47,7 +48,11 @@ import numpy as np
 __all__ = ["BEHAVIOURS", "Injected", "make_behaviour"]
 
 BEHAVIOURS = ("weaving", "turn-back", "circling", "loitering", "erratic-speed")
-MAX_WAIT_S = 60.0  # how long after its trigger time a behaviour may wait for a place to happen
+MAX_WAIT_S = 60.0
+# A loiter outlasts what ordinary traffic does in one place: a red light (~45 s here), a queue of two
+# cycles; loitering is minutes of stopping and crawling, not a stop at a light.
+LOITER_STOP_S = (90.0, 240.0)
+LOITER_CRAWL_S = (30.0, 60.0)  # how long after its trigger time a behaviour may wait for a place to happen
 LC_MODE_DEFAULT = 0b011001010101  # SUMO's default lane-change mode (1621)
 # during a weave: strategic changes only where they do not conflict with TraCI's (so the vehicle still
 # reaches the lane its route needs), no speed-gain or keep-right changes, TraCI's requests avoiding
@@ -326,8 +331,8 @@ class Injected:
             pos = ls.vehicle.getLanePosition(vid)
             if length - pos < 70.0 or ls.vehicle.getSpeed(vid) < 3.0:
                 return
-            stop_s = float(self.rng.uniform(20.0, 60.0))
-            crawl_s = float(self.rng.uniform(15.0, 40.0))
+            stop_s = float(self.rng.uniform(LOITER_STOP_S[0], LOITER_STOP_S[1]))
+            crawl_s = float(self.rng.uniform(LOITER_CRAWL_S[0], LOITER_CRAWL_S[1]))
             crawl_v = float(self.rng.uniform(1.5, 3.0))
             at = pos + min(50.0, length - pos - 20.0)
             ls.vehicle.setStop(vid, edge, at, 0, stop_s, 1)  # flags 1: parking, off the lane

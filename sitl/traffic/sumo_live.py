@@ -22,8 +22,9 @@ ENU = network (x, y) + offset for a network without geo-reference, the offset pu
 to a twentieth of the target at once) is filled with vehicles of the mix on routes drawn from a
 seeded pool of shortest routes between random edges at least ``MIN_ROUTE_M`` apart. The actors of
 the injected behaviours (``inject``: name -> count) are inserted ``ACTOR_LEAD_S`` before their
-trigger times, which are spread evenly (with jitter) over ``[BEHAVIOUR_FROM_S, duration - BEHAVIOUR_TAIL_S]``
-of traffic time, on routes of at least ``ACTOR_ROUTE_M`` (weaving: between multi-lane edges).
+trigger times, which are spread evenly (with jitter) over
+``[BEHAVIOUR_FROM_S, duration - BEHAVIOUR_TAIL_S]`` of traffic time (loitering, minutes long, in the
+earliest slots), on routes of at least ``ACTOR_ROUTE_M`` (weaving: between multi-lane edges).
 
 **Truth** (:meth:`write_truth`, beside the recorded run; sitl.record documents the files):
 ``truth.csv`` (the Traffic truth, sitl.traffic.truth), ``truth_lanes.csv``
@@ -327,6 +328,8 @@ class LiveSumoTraffic:
         if not todo:
             return
         order = self._rng.permutation(len(todo))
+        # the long behaviours (a loiter lasts minutes) take the earliest slots, so that they end in the run
+        order = np.array(sorted(order, key=lambda k: todo[int(k)] != "loitering"), dtype=int)
         dur = cfg.duration_s if cfg.duration_s is not None else 600.0
         lo, hi = BEHAVIOUR_FROM_S, max(BEHAVIOUR_FROM_S + 1.0, dur - BEHAVIOUR_TAIL_S)
         slots = lo + (np.arange(len(todo)) + self._rng.uniform(0.2, 0.8, len(todo))) * (hi - lo) / len(todo)
