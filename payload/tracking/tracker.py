@@ -349,8 +349,7 @@ class Tracker:
 
         # 1. predict
         if dt > 0.0 and len(self):
-            F, Q = self._fq(dt)
-            self._x, self._P = kalman_predict(self._x, self._P, F, Q)
+            self._predict(dt)
 
         # 2. associate
         n = len(self)
@@ -450,6 +449,11 @@ class Tracker:
             i = int(np.argmin(ok))
             raise ValueError(f"R[{i}]={R[i].tolist()}: must be a finite symmetric positive definite 2x2")
         return t_s, z, R
+
+    def _predict(self, dt: float) -> None:
+        """Every track's state and covariance extrapolated by ``dt`` (eq. 8)."""
+        F, Q = self._fq(dt)
+        self._x, self._P = kalman_predict(self._x, self._P, F, Q)
 
     def _fq(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         key = round(dt, 9)
