@@ -24,7 +24,8 @@ run stops (the traffic is made as the run goes), with, beside it:
 - ``truth_lanes.csv``: ``vehicle_id,t,x,y,speed_mps,heading_deg,edge,lane_index,lateral_offset_m,vtype``
   at every SUMO step (0.1 s): the vehicle's centre in ENU, SUMO's heading (deg clockwise from North),
   its edge and lane index, its lateral offset from the lane's centre line (sublane model, m, left
-  positive) and its vehicle type;
+  positive) and its vehicle type; a vehicle parked off the lanes (a loiter's stop) has lane index -1
+  and no lateral offset;
 - ``lane_changes.csv``: ``vehicle_id,t,edge,from_lane,to_lane,reason``: SUMO's own lane-change output
   (``reason`` as SUMO gives it: ``speedGain``, ``keepRight``, ``strategic``, ``traci`` for an injected
   weave's requested changes, ...);

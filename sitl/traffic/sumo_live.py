@@ -141,6 +141,21 @@ class SumoTrafficConfig:
             raise ValueError("work_dir: a directory for the network and SUMO's outputs is needed")
 
 
+def _lane_index(v: float) -> int:
+    """SUMO's lane index, -1 when the vehicle is on no lane (parked off the road: INVALID_INT)."""
+    return int(v) if 0 <= v < 1000 else -1
+
+
+def _lateral(v: float) -> float:
+    """SUMO's lateral offset in its lane, NaN when it is on no lane (INVALID_DOUBLE_VALUE)."""
+    return float(v) if abs(v) < 1.0e6 else math.nan
+
+
+def _lane_label(edge: str, lane_index: float) -> str:
+    """The truth label: SUMO's lane id ``edge_index``, or ``edge_parked`` off the lanes."""
+    return f"{edge}_{int(lane_index)}" if lane_index >= 0 else f"{edge}_parked"
+
+
 @dataclass
 class _Snapshot:
     t_s: float  # traffic time
@@ -420,8 +435,8 @@ class LiveSumoTraffic:
                 y - half * math.cos(a),
                 r[c.VAR_SPEED],
                 ang,
-                r[c.VAR_LANE_INDEX],
-                r[c.VAR_LANEPOSITION_LAT],
+                _lane_index(r[c.VAR_LANE_INDEX]),
+                _lateral(r[c.VAR_LANEPOSITION_LAT]),
             )
             edges.append(r[c.VAR_ROAD_ID])
         if len(ids):
@@ -498,7 +513,7 @@ class LiveSumoTraffic:
         hd = np.radians(near.data[:, 3])
         vel = near.data[:, 2:3] * np.column_stack([np.sin(hd), np.cos(hd)])
         labels = np.array(
-            [f"{e}_{int(li)}" for e, li in zip(near.edges, near.data[:, 4], strict=True)], dtype=object
+            [_lane_label(e, li) for e, li in zip(near.edges, near.data[:, 4], strict=True)], dtype=object
         )
         return TrafficState(float(t_s), ids, pos, vel, np.zeros_like(vel), labels)
 
@@ -539,7 +554,7 @@ class LiveSumoTraffic:
             hd = np.radians(d[:, 3])
             vel = d[:, 2:3] * np.column_stack([np.sin(hd), np.cos(hd)])
             labels = np.array(
-                [f"{e}_{int(li)}" for e, li in zip(rec["e"], d[:, 4], strict=True)], dtype=object
+                [_lane_label(e, li) for e, li in zip(rec["e"], d[:, 4], strict=True)], dtype=object
             )
             trajs.append(Trajectory(vid, t, d[:, :2], vel, finite_difference(t, vel), labels))
         return Traffic(trajs)
@@ -610,7 +625,7 @@ class LiveSumoTraffic:
                                 f"{hd:.2f}",
                                 snap.edges[k],
                                 int(li),
-                                f"{lat:.3f}",
+                                "" if math.isnan(lat) else f"{lat:.3f}",
                                 self._vtypes.get(vid, ""),
                             ]
                         )

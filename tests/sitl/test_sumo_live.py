@@ -230,3 +230,29 @@ def test_run_records_the_live_truth_beside_the_run(tmp_path, capsys):
     for r in det[::25]:  # each detection's truth is the recorded truth at its traffic time
         x, y = truth[(r["vehicle_id"], round(float(r["traffic_t_s"]), 1))]
         assert abs(float(r["truth_x"]) - x) < 2e-3 and abs(float(r["truth_y"]) - y) < 2e-3
+
+
+def test_a_loiter_parks_off_the_lane_and_its_truth_says_so(tmp_path):
+    # behaviours spread over the first 300 s; a loiter lasts up to 300 s: traffic run to 650 s
+    live = _live(tmp_path, inject=parse_inject("loitering=1"), vehicles=10, duration_s=300.0)
+    try:
+        live.advance_to(650.0)
+    finally:
+        live.close()
+    live.write_truth(tmp_path / "rec")
+    with open(tmp_path / "rec" / "behaviours.csv") as fh:
+        (row,) = list(csv.DictReader(fh))
+    assert row["status"] == "done", row
+    t0, t1 = float(row["t_start_s"]), float(row["t_end_s"])
+    params = json.loads(row["params"])
+    assert t1 - t0 >= params["stop_s"] + params["crawl_s"] - 1.0  # stopped, then crawled
+    with open(tmp_path / "rec" / "truth_lanes.csv") as fh:
+        mine = [
+            r
+            for r in csv.DictReader(fh)
+            if r["vehicle_id"] == row["vehicle_id"] and t0 <= float(r["t"]) <= t1
+        ]
+    parked = [r for r in mine if r["lane_index"] == "-1"]
+    assert len(parked) >= 10 * (params["stop_s"] - 2.0)  # every 0.1 s step of the stop
+    assert all(r["lateral_offset_m"] == "" and float(r["speed_mps"]) < 0.1 for r in parked)
+    assert all(int(r["lane_index"]) >= -1 for r in mine)
