@@ -126,3 +126,53 @@ def test_check_refuses_a_bad_map_and_accepts_a_good_one(tmp_path, grid_net, prog
         timeout=60,
     )
     assert r.returncode == 2 and "map.file" in r.stderr and "no geo-reference" in r.stderr, r.stderr
+
+
+def test_the_emulator_s_traffic_lies_on_the_lanes_of_the_map_the_payload_loads(tmp_path):
+    """The map as the payload places it (network.json's offset) against live SUMO's own truth: each
+    vehicle's lateral offset in the payload's lanes is the one SUMO reports, on the same lane."""
+    import csv
+    import json
+
+    from sitl.traffic.sumo_live import LiveSumoTraffic, SumoTrafficConfig
+
+    live = LiveSumoTraffic(
+        SumoTrafficConfig(
+            network=NetworkSpec(kind="grid", size=4, seed=3),
+            vehicles=20,
+            seed=3,
+            duration_s=60.0,
+            warmup_s=30.0,
+            centre_enu_m=(1000.0, 700.0),
+            work_dir=str(tmp_path / "sumo"),
+        )
+    ).start()
+    try:
+        live.advance_to(60.0)
+    finally:
+        live.close()
+    rec = tmp_path / "rec"
+    live.write_truth(rec)
+    offset = json.loads((rec / "network.json").read_text())["offset_enu_m"]
+    rm = load_road_map(rec / "network.net.xml", ORIGIN, tuple(offset))
+    with open(rec / "truth_lanes.csv") as fh:
+        rows = [r for r in csv.DictReader(fh) if not r["edge"].startswith(":") and r["lane_index"] != "-1"]
+    rows = rows[::20]
+    assert len(rows) > 200
+    # truth.csv's positions are the vehicles' centres; SUMO's lateral offset is its front's: compare the
+    # lane and the lateral offset of vehicles driving straight (heading along their lane)
+    p = np.array([[float(r["x"]), float(r["y"])] for r in rows])
+    m = rm.lanes.nearest(p, radius_m=5.0)
+    lane_of = {lid: k for k, lid in enumerate(rm.lanes.lane_ids)}
+    want = np.array([lane_of.get(f"{r['edge']}_{r['lane_index']}", -2) for r in rows])
+    heading = np.radians([float(r["heading_deg"]) for r in rows])
+    straight = np.abs(np.angle(np.exp(1j * (heading - m.heading_rad)))) < np.radians(2.0)
+    assert straight.mean() > 0.8
+    same = (m.lane == want)[straight]
+    assert same.mean() > 0.97  # a lane change in progress may sit nearer the next lane's centre line
+    lat = np.array([float(r["lateral_offset_m"]) for r in rows])
+    ok = straight & (m.lane == want)
+    d = np.abs(m.lateral_m[ok] - lat[ok])
+    # equal but where the vehicle is at an angle to its lane (SUMO's offset is its front's: a 12 m bus
+    # 2 degrees off its lane puts its centre 0.2 m from its front sideways)
+    assert np.percentile(d, 95) < 0.02 and d.max() < 0.25
