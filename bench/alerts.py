@@ -60,7 +60,10 @@ Exit status 0; 1 when a run failed (a component exited early or was not READY in
 runs are still made and scored, the JSON's ``failed_runs`` names it); 2 for bad arguments or an
 emulator without the interface; 130 when interrupted.
 
-``--quick``: one short run per profile (for the test suite); ``--keep DIR``: keep each run's configs,
+``--map``: the payloads and the ground link get the run's network as their ``[map]`` (made by this
+bench before the emulator starts and handed to it as a file, so that all read the same; the offset the
+emulator's: its centre on the orbit centre). ``--quick``: one short run per profile (for the test
+suite); ``--keep DIR``: keep each run's configs,
 records and process logs in ``DIR/<run>/``; ``--score DIR``: score runs kept before, without running;
 ``--match TEXT``: only the runs whose name holds it; ``--only dev|held_out``.
 """
@@ -123,6 +126,7 @@ class RunSpec:
     duration_s: float
     speedup: float
     inject: str
+    road_map: bool = False  # the payloads and the ground link are given the network as their [map]
 
     @property
     def name(self) -> str:
@@ -145,7 +149,7 @@ def plan(args: argparse.Namespace) -> list[RunSpec]:
         for net, seed, degraded in nets:
             q = DEGRADED if degraded else CLEAN
             out.append(RunSpec(net, seed, profile, q["pd"], q["clutter"], args.vehicles, args.duration,
-                               args.speedup, args.inject))
+                               args.speedup, args.inject, bool(getattr(args, "map", False))))
     match = getattr(args, "match", None)
     return [s for s in out if not match or match in s.name]
 
@@ -158,10 +162,28 @@ def emulator_missing() -> list[str]:
     return [f for f in wanted if f not in out.stdout]
 
 
-def sitl_args(spec: RunSpec) -> list[str]:
+def road_map_of(spec: RunSpec, work: Path) -> tuple[Path, tuple[float, float]]:
+    """The run's network, made here before the emulator starts (the emulator's own NetworkSpec defaults
+    and the run's seed, so that it is the network ``--sumo-net KIND`` would make) and handed to it as a
+    file, and its ENU offset (the emulator's: the network's centre on the paper's orbit centre)."""
+    from payload.adapters.road_map import read_network
+    from sitl.traffic.scenarios import ORBIT_CENTRE_XY_M
+    from sitl.traffic.sumo_net import NetworkSpec, make_network
+
+    net = make_network(NetworkSpec(kind=spec.network, seed=spec.seed), work / "net")
+    x0, y0, x1, y1 = read_network(net).getBoundary()
+    return net, (ORBIT_CENTRE_XY_M[0] - (x0 + x1) / 2, ORBIT_CENTRE_XY_M[1] - (y0 + y1) / 2)
+
+
+def map_toml(net: Path, offset: tuple[float, float]) -> str:
+    """The ``[map]`` section of the payloads' and the ground link's configurations."""
+    return f'\n[map]\nfile = "{net}"\noffset_enu_m = [{offset[0]!r}, {offset[1]!r}]\n'
+
+
+def sitl_args(spec: RunSpec, network: str | None = None) -> list[str]:
     """The emulator's flags for ``spec`` (module doc; ports, Zenoh and the record are added by
-    :func:`run_one`)."""
-    return ["--scenario", "town", "--traffic-model", "sumo", "--sumo-net", spec.network,
+    :func:`run_one`); ``network``: a file to run on instead of ``spec.network``."""
+    return ["--scenario", "town", "--traffic-model", "sumo", "--sumo-net", network or spec.network,
             "--vehicles", str(spec.vehicles), "--seed", str(spec.seed), "--inject", spec.inject,
             "--noise", spec.profile, "--bias", "on", "--pd", f"{spec.pd:g}", "--clutter", f"{spec.clutter:g}",
             "--uavs", "3", "--speedup", f"{spec.speedup:g}", "--duration", f"{spec.duration_s:g}"]
@@ -245,19 +267,25 @@ def run_one(spec: RunSpec, work: Path, ready_timeout_s: float, k: int = 1, n: in
         return c
 
     notes: dict = {"spec": asdict(spec)}
+    net_file, extra = None, ""
+    if spec.road_map:
+        net_file, offset = road_map_of(spec, work)
+        extra = map_toml(net_file, offset)
+        notes["map"] = {"file": str(net_file), "offset_enu_m": list(offset)}
     try:
         start("console", [script("groundwatch-groundlink"), "console", "--plain", "--mavlink",
                           f"udpin:127.0.0.1:{console_port}"], r"console: listening on")
         for i in range(3):
             cfg = work / f"payload{i + 1}.toml"
             cfg.write_text(payload_toml(i + 1, swarm, udp_base + 10 * i, eps[i], eps[:i],
-                                        work / f"state{i + 1}", status_interval_s=STATUS_S))
+                                        work / f"state{i + 1}", status_interval_s=STATUS_S) + extra)
             start(payloads[i], [script("groundwatch-payload"), "--config", str(cfg)], r"READY uav=\d+")
         gl = work / "groundlink.toml"
         gl.write_text(groundlink_toml(swarm, eps[4], eps[:3], console_port, tcp_base, db, n_uavs=3,
-                                      status_interval_s=STATUS_S))
+                                      status_interval_s=STATUS_S) + extra)
         start("groundlink", [script("groundwatch-groundlink"), "run", "--config", str(gl)], r"READY swarm=")
-        sitl = start("sitl", [script("groundwatch-sitl"), "run", *sitl_args(spec),
+        net_arg = None if net_file is None else str(net_file)
+        sitl = start("sitl", [script("groundwatch-sitl"), "run", *sitl_args(spec, net_arg),
                               "--base-port", str(tcp_base), "--udp-base-port", str(udp_base),
                               "--swarm", swarm,
                               "--zenoh-listen", eps[3], *sum((["--zenoh-connect", e] for e in eps[:3]), []),
@@ -448,6 +476,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--inject", default=DEFAULTS["inject"], help=f"behaviours injected (default {INJECT})")
     ap.add_argument("--ready-timeout", type=float, default=90.0, metavar="S", help="wall s to READY (90)")
     ap.add_argument("--keep", metavar="DIR", help="keep every run's files in DIR/<run>/")
+    ap.add_argument("--map", action="store_true",
+                    help="give the payloads and the ground link the run's network as their [map]")
     ap.add_argument("--score", metavar="DIR", help="score the runs kept in DIR (by --keep), without running")
     return ap
 

@@ -106,3 +106,21 @@ def test_quick_run_reports_the_contract_keys_for_both_profiles(tmp_path):
     assert again.returncode == 0, again.stderr[-3000:]
     r2 = json.loads(again.stdout.strip().splitlines()[-1])
     assert {k: r2[k] for k in KEYS} == {k: r[k] for k in KEYS}
+
+
+def test_with_map_the_configs_name_the_network_the_emulator_runs_on(tmp_path):
+    import tomllib
+
+    from bench.alerts import RunSpec, map_toml, road_map_of, sitl_args
+    from payload.config import MapSection, OriginSection
+    from sitl.demo import payload_toml
+
+    spec = RunSpec("spider", 100, "paper", 1.0, 0.0, 10, 60.0, 10.0, "weaving=1", road_map=True)
+    net, offset = road_map_of(spec, tmp_path)
+    args = sitl_args(spec, str(net))
+    assert args[args.index("--sumo-net") + 1] == str(net)
+    text = payload_toml(1, "s", 14550, "tcp/127.0.0.1:7447", [], tmp_path / "st") + map_toml(net, offset)
+    section = tomllib.loads(text)["map"]
+    rm = MapSection(**section).load(OriginSection())
+    x0, y0, x1, y1 = rm.lanes.bounds
+    assert abs((x0 + x1) / 2 - 1000.0) < 10.0 and abs((y0 + y1) / 2 - 700.0) < 10.0  # on the orbit centre
