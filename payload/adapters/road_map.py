@@ -125,6 +125,13 @@ class RoadMap:
     placement: Placement
     path: str
 
+    def describe(self) -> str:
+        """One line for the start-up log: the file, the lanes and their extent in ENU, the placement."""
+        x0, y0, x1, y1 = self.lanes.bounds
+        how = "its projection" if self.placement.geo else "placed by map.offset_enu_m"
+        return (f"map {self.path}: {len(self.lanes)} lanes over ENU x {x0:.0f}..{x1:.0f} m, "
+                f"y {y0:.0f}..{y1:.0f} m ({how})")
+
     def covers(self, xy_enu: np.ndarray, margin_m: float = 0.0) -> bool:
         """Whether the ENU points (n, 2) lie inside the lanes' bounding box grown by ``margin_m``."""
         x0, y0, x1, y1 = self.lanes.bounds

@@ -108,6 +108,14 @@ class Injected:
             self.params["error"] = str(exc)
             self._finish(t_s, gone=True)
 
+    def _start_edge(self, t_s: float, ls) -> str | None:
+        """While waiting: the vehicle's edge when it is on one (not a junction) and has not waited too
+        long (then the behaviour fails), else None."""
+        if self._waited_too_long(t_s):
+            return None
+        edge = ls.vehicle.getRoadID(self.vehicle_id)
+        return None if _is_internal(edge) else edge
+
     def _waited_too_long(self, t_s: float) -> bool:
         if self.status == "waiting" and t_s > self.t_trigger_s + MAX_WAIT_S:
             self.params["error"] = f"no place for it within {MAX_WAIT_S:g} s of its trigger time"
@@ -205,10 +213,8 @@ class Injected:
     def _turn_back(self, t_s: float, ls, net) -> None:
         vid, p = self.vehicle_id, self._plan
         if self.status == "waiting":
-            if self._waited_too_long(t_s):
-                return
-            edge = ls.vehicle.getRoadID(vid)
-            if _is_internal(edge):
+            edge = self._start_edge(t_s, ls)
+            if edge is None:
                 return
             e = net.getEdge(edge)
             rev = [o for o in e.getToNode().getOutgoing() if o.getToNode() == e.getFromNode()]
@@ -322,10 +328,8 @@ class Injected:
     def _loitering(self, t_s: float, ls, net) -> None:
         vid, p = self.vehicle_id, self._plan
         if self.status == "waiting":
-            if self._waited_too_long(t_s):
-                return
-            edge = ls.vehicle.getRoadID(vid)
-            if _is_internal(edge):
+            edge = self._start_edge(t_s, ls)
+            if edge is None:
                 return
             length = net.getEdge(edge).getLength()
             pos = ls.vehicle.getLanePosition(vid)
