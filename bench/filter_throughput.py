@@ -12,6 +12,9 @@ after the scans both ran, so the table also shows they computed the same thing.
 
 Prints a table, then as its last line one JSON object ``{"speedup": {"10": r, ...}}``.
 Progress goes to stderr.
+
+Figures, with the command, machine and date of each run, and their history: docs/benchmarks.md
+(bench.filter_throughput).
 """
 
 from __future__ import annotations

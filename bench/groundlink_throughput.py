@@ -30,6 +30,9 @@ Last line: one JSON object ``{"ms_per_estimate": m, "tracks_per_core_at_2hz": n,
 "tracks": N, "concurrent": {"100": {...}, "1000": {...}}}``, m and n at the oldest age (a track's cost no
 longer grows once it is older than the longest rule window, 6 min in the default library). Progress goes
 to stderr.
+
+Figures, with the command, machine and date of each run, and their history: docs/benchmarks.md
+(bench.groundlink_throughput).
 """
 
 from __future__ import annotations

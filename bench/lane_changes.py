@@ -35,6 +35,9 @@ autocorrelation); the signal-to-noise ratio of the best linear detector that kno
 offset and tilt projected out; Kay 1998, Vol. II, ch. 4 and 7) for the first out-and-back alone and for
 the whole weave, on positions and on positions + velocities + accelerations; and the bound from the raw
 ground-plane measurements of both UAVs (white, independent, baseline known).
+
+Figures, with the command, machine and date of each run, and their history: docs/benchmarks.md
+(bench.lane_changes).
 """
 
 from __future__ import annotations

@@ -4,8 +4,9 @@ Every part is its own real process on loopback (Zenoh on 127.0.0.1, multicast sc
 ``python -m sitl.demo`` starts them: the alert console (``groundwatch-groundlink console --plain``),
 ``--uavs`` payloads (``groundwatch-payload``, a full mesh of Zenoh peers), the ground link
 (``groundwatch-groundlink run``, STATUSTEXT to the console and to every emulated autopilot) and the
-SITL emulator (``groundwatch-sitl run --scenario town --vehicles N --uavs U``: the paper's orbits,
-sensors all round to 5 km, so every UAV sees every vehicle of the 2 km town; detections at 2 Hz),
+SITL emulator (``groundwatch-sitl run --scenario town --traffic-model synthetic --vehicles N --uavs U``:
+the synthetic town's non-interacting drives, the paper's orbits, sensors all round to 5 km, so every UAV
+sees every vehicle of the 2 km town; detections at 2 Hz),
 ``--sim-minutes`` of sim time at ``--speedup``. This process is a Zenoh peer too: it hears every
 detection, local and fused batch (headers only: time and sequence number) and every structured alert.
 
@@ -15,8 +16,8 @@ What is measured:
   measured interval (from the end of the warm-up, ``--warmup-s`` sim seconds after the first
   detection, to the emulator's end) divided by the wall time of that interval. At a speed-up K the
   payload does K seconds of sim work a wall second; ``payload_cpu_share`` (the largest, as run) is
-  also given divided by K, ``payload_cpu_share_realtime``, which is not the cost at real time: 0.225
-  at x2 against 0.338 measured at x1 (2026-12-23, below). Measure with ``--speedup 1`` for that. The
+  also given divided by K, ``payload_cpu_share_realtime``, which is not the cost at real time (the x2
+  and x1 runs in docs/benchmarks.md, bench.load). Measure with ``--speedup 1`` for that. The
   ground link's and the emulator's shares are given too.
 - **Fusion completeness**: of each payload's fusions over the measured interval, the share that
   fused all UAVs' batches (its status line's ``fused_uavs`` counts; ``fused_all_uavs_share``: the
@@ -44,54 +45,8 @@ What is measured:
 
 Progress goes to stderr; a table and, last, one JSON object to stdout.
 
-Measured (2026-12-13, 2 cores shared with other work, load average 4-18; ``--vehicles 1000
---sim-minutes 10 --speedup 2``; figures of each run in the issue-7 report): each payload 0.38 of a
-core at x2, 0.19 as share / K (94-96 ms of CPU per 1,000-vehicle scan; 54 ms at the
-start of the day, before the fusion's tenure and hint changes and the pinned mmap threshold); RSS
-227-233 MB after the warm-up, 226 MB at the end (before payload.adapters.heap: 224-229 -> 241-270
-MB). The ground link does not keep up with 3 x 1,000 tracks at 2 Hz x 2 (it processed 1,194 of
-3,561 fused batches, 420 sim s behind at the end), so the alert latency is its backlog: p99 229 s.
-Dropped: 4 (3 peer batches, 1 listener gap); earlier runs on a busier machine dropped scans for
-want of a pose and peer batches after multi-second stalls of a payload's loop.
-
-2026-12-23 (defaults, nothing else running): payloads 0.43-0.45 of a core at x2 (106-113 ms a
-scan; not half the real-time cost, below), RSS 223-224 -> 223-226 MB; the ground link 0.43 of a core,
-2,149 of 3,558 fused batches processed, RSS 273 -> 964 MB, p99 latency 251 s; dropped 0. A second
-run: payloads 0.41-0.46, RSS 222-236 -> 221-229 MB, dropped 15 (the ground link refused UAV 3's fused
-batches as more than tracks.timeout_s late: that payload fell behind its peers). The drops
-of earlier runs (detection batches, peer batches, listener gaps) were Zenoh's send queue of 2
-batches losing fragmented DROP puts while the send thread waited for a CPU
-(payload.adapters.zenoh_bus ``TX_QUEUE_BATCHES``).
-
-**Those x2 figures are not the payload's real-time cost.** Measured at x1 (2026-12-23, every_samples
-8, ``--speedup 1 --sim-minutes 5``): payloads 0.32-0.34 of a core (160-169 ms a scan), every fusion of
-all three UAVs, RSS 217-220 -> 221-222 MB, dropped 0; the ground link 0.65 of a core, 27.5 sim s
-behind at the emulator's end, drained in 16 s, RSS 292 -> 459 MB, p50/p99 latency 44/58 s (its
-decision lag of ~23 message s and its queue). ``--speedup 1.25``: payloads 0.40-0.41 (160-164 ms a
-scan), 2,939 of 3,567 fused batches processed, 262 sim s behind, dropped 4 (2 detection batches, 2
-listener gaps). At x2 the processes ask for more than the 2 cores (at x1 they take ~1.8: three
-payloads, the ground link, the emulator's 0.15) and payloads fuse before their peers' batches are
-in (all three UAVs in 1-80 % of a payload's status samples in three x2 runs), but that is not why a
-scan cost 101-113 ms there: it did so whether a payload fused all three in 80 % of its samples or in
-1 %. What makes a scan dearer at x1 than at x2 is not known yet (work paced by the wall clock rather
-than by the scans would do it). Per scan (py-spy, x1): track-to-track fusion 64 % (covariance
-intersection 21 %, gating and assignment 33 %, the peers' id hints 15 %), the tracker 14 %,
-decoding and checking the peers' batches 9 %.
-
-Later that day, after the fusion's and the ground link's costs were cut (grid pre-gate, triangular
-solves, hints matched only where a cluster may take them, assignment by component size, the weave's
-rival only where it can count, one fsync per alert; ``python -m bench.payload_scan --baseline``:
-0.785-0.833 of the CPU of the day's start in process, the same fused tracks): ``--speedup 1
---sim-minutes 10``: payloads **0.229-0.244 of a core** (115-122 ms a scan), every fusion of all
-three UAVs, RSS 219-224 -> 219-227 MB, dropped 0; the ground link 0.432 of a core, keeping up (3 sim
-s behind at the end, drained in 2.9 s), p50/p99 latency 24.5/28.4 s (its decision lag); 10,908
-alerts (a run before the hint-flag fix, 238af7b: 0.234-0.238, 0.435, p99 27.2 s). The defaults (x2,
-before that fix): payloads 0.40-0.46 (100-116 ms a scan), the ground link 0.42, 3,380 of 3,555 fused
-batches processed, 285 sim s behind, p99 155 s, RSS 277 -> 843 MB, dropped 6 (the ground link
-refused 6 of UAV 3's fused batches as more than tracks.timeout_s late): at x2 the processes ask for
-~2.6 cores (twice the 1.28 they take at x1) of the machine's 2. The wall-clock-paced part of a
-payload is small: with 1 vehicle, 0.051 of a core at x1 (25.7 ms a scan) and 0.086 at x2 (21.4 ms),
-i.e. ~17 ms a second whatever the speed-up.
+Figures, with the command, machine and date of each run, and their history: docs/benchmarks.md
+(bench.load).
 """
 
 from __future__ import annotations

@@ -22,6 +22,9 @@ tiny runs): repeat a comparison before believing a few percent.
 
 Prints a table, then as its last line one JSON object (``ms_per_uav_scan``, ``core_share_2hz``,
 with ``--baseline`` also ``baseline_ms_per_uav_scan``, ``ratio`` and ``same_fused_tracks``).
+
+Figures, with the command, machine and date of each run, and their history: docs/benchmarks.md
+(bench.payload_scan).
 """
 
 from __future__ import annotations

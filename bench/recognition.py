@@ -39,6 +39,9 @@ traffic with held-out networks and seeds.
 Last line: one JSON object ``{"paper": {...}, "default": {...}}``, each with detection_rate,
 false_alarms_per_hour, worrying_per_hour, latency_s, latency_median_s, decision_lag_s, runs (weaving runs),
 hours (normal vehicle-hours), conversion.
+
+Figures, with the command, machine and date of each run, and their history: docs/benchmarks.md
+(bench.recognition).
 """
 
 from __future__ import annotations

@@ -20,6 +20,9 @@ for ``seeds * 6`` degrees of freedom (Bar-Shalom, Li, Kirubarajan 2001, Sec. 5.4
 
 Last line: one JSON object with ``kf1_mean, kf1_max, kf2_mean, kf2_max, ci_mean, ci_max,
 smoothed_mean, smoothed_max`` ([x, y] metres), ``nees_mean``, ``nees_in_bounds``, ``seeds``.
+
+Figures, with the command, machine and date of each run, and their history: docs/benchmarks.md
+(bench.table1).
 """
 
 from __future__ import annotations

@@ -14,12 +14,7 @@ vehicle nearest the track changes, the one it was nearest before is now over ``F
 new one within ``NEAR_M``: the track followed one vehicle and now follows another. Rates are per
 track-minute (tracks over at least two steps), for UAV 1's local tracks and for its fused tracks.
 
-Measured (2026-12-23, defaults: 1,000 vehicles, 120 s, 3 UAVs; 4 min): clear hops per track-minute
-0.233 / 0.662 / 1.597 for UAV 1's local tracks at --sigma 1 / 2.5 / 5 m, and 0.233 / 0.639 / 1.705
-for its fused tracks: the tracker's association swaps vehicles, fusion keeps what it is given. The
-same measure on a real ``bench.load --speedup 1`` record against its town gave 1.7 for the fused
-tracks. The town's vehicles do not interact: some hops at low noise are vehicles driving through
-each other.
+The town's vehicles do not interact: some hops at low noise are vehicles driving through each other.
 
 Why it stays on the synthetic town: it measures the tracker's association at 1,000 vehicles in
 process, over detection noise swept far past the sensors' (``--sigma``), where a SUMO network of that
@@ -30,12 +25,13 @@ Hops in real traffic (queues, overtakes, lane changes) are measured by ``python 
 ``--traffic sumo [--network grid|spider|rand|NET.net.xml]``: the same on live SUMO traffic
 (sitl.traffic.sumo_live: ``--vehicles`` kept on the network, SUMO's queues, lights, overtakes and lane
 changes, no injected behaviour; vehicles come and go), with ``ids_per_vehicle`` (:func:`ids_per_vehicle`)
-beside the hop rates. Measured (2026-12-24, ``--traffic sumo --vehicles 80 --duration 240 --seed 1``,
-grid, 33 s): clear hops per track-minute local / fused 0.16 / 0.18 at 1 m, 0.62 / 0.63 at 2.5 m, 1.25 /
-1.29 at 5 m; ids per vehicle 1.7 / 1.8, 2.4 / 2.6, 2.9 / 3.1. The grid and seed 1 are the
-development set of bench.alerts (bench.alert_scoring): tune on them, report held-out networks apart.
+beside the hop rates. The grid and seed 1 are the development set of bench.alerts
+(bench.alert_scoring): tune on them, report held-out networks apart.
 
 Last line: one JSON object ``{"by_sigma": {"<sigma>": {"local_hops_per_track_min": .., ...}}, ...}``.
+
+Figures, with the command, machine and date of each run, and their history: docs/benchmarks.md
+(bench.town_hops).
 """
 
 from __future__ import annotations

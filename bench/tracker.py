@@ -30,6 +30,9 @@ short, the comparison (ratio and both errors) is made on the scans Stone Soup fi
 says so. Progress goes to stderr; the last line is one JSON object
 ``{"sizes": {"N": {"ours_ms": .., "stonesoup_ms": .., "ours_err_m": .., "stonesoup_err_m": .., ...}}}``
 where ``ours_ms``/``ours_err_m`` are over the common window and ``*_full`` over the whole window.
+
+Figures, with the command, machine and date of each run, and their history: docs/benchmarks.md
+(bench.tracker).
 """
 
 from __future__ import annotations

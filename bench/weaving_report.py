@@ -27,6 +27,9 @@ change (48-60 s) and elsewhere. ``--seeds M`` also runs seeds 0..M-1 and reports
 
 This is a report, not the ground link: it imports the emulator (sitl) and bench.recognition, inside
 :func:`simulate` only; run it from the repository root.
+
+Figures, with the command, machine and date of each run, and their history: docs/benchmarks.md
+(bench.weaving_report).
 """
 
 from __future__ import annotations
