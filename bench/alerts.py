@@ -43,18 +43,7 @@ last line one JSON object: the figures at the ``paper`` profile (``weaving_recal
 ``vehicle_hours``, ``by_behaviour``, ``runs``, ...), its ``held_out`` and ``dev`` subsets with the same
 keys, and ``eo_lrf``: the same at the ``eo-lrf`` profile; ``run_details`` one entry per run.
 
-**Measured** (2026-12-24, defaults: 14 runs of 600 sim s, 40 vehicles, x10, ~70 s of wall time a
-run, 16 min in all, the 2-core machine shared with other work; dropped 0 in every run, fusions of all
-three UAVs >= 99.8 %). ``paper`` (dev / held-out): weaving recall 0.50 / 0.50, false alarms 28.5 / 39.8
-per ordinary vehicle-hour (worrying 6.6 / 5.7), precision 0.021 / 0.011, latency p50 17.8 / 21.8 s
-(p95 29.9 / 40.6), 4.1 / 5.6 fused tracks per vehicle, 0.53 / 0.69 clear hops per track-minute,
-position error median 3.1 / 3.2 m. ``eo-lrf``: weaving recall 0.50 / 0.33, false alarms 66.7 / 85.9
-(worrying 3.4 / 4.9), precision 0.019 / 0.011, 4.9 / 5.7 tracks per vehicle, 0.18 / 0.21 hops,
-2.1 / 2.2 m. By behaviour (paper, all runs): turn-back caught 7/7 but 22 false alarms per
-vehicle-hour (ordinary drivers round a block), circling 3/6, erratic-speed 4/7, loitering 0/6 with no
-loitering alert at all (the rule asks for a 180 s stop, the injected loitering stops 20-60 s). At
-eo-lrf, erratic-speed raises 48 false alarms per vehicle-hour. (One run, eo-lrf rand s103, was made
-again alone after a component failed on an edit in progress elsewhere in the work tree.)
+The figures, each with its command, date and history: docs/benchmarks.md ("bench.alerts").
 
 Exit status 0; 1 when a run failed (a component exited early or was not READY in time: the other
 runs are still made and scored, the JSON's ``failed_runs`` names it); 2 for bad arguments or an
