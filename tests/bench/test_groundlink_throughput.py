@@ -16,7 +16,8 @@ def test_tiny_run_prints_a_table_and_the_json_last_line(capsys):
     last = json.loads(out[-1])
     assert set(last) >= {"ms_per_estimate", "tracks_per_core_at_2hz", "by_age_min"}
     ms = last["ms_per_estimate"]
-    assert ms > 0 and last["tracks_per_core_at_2hz"] == pytest.approx(1000 / (2 * ms), abs=2)
+    # ms_per_estimate is printed to 1 us: at ~0.08 ms that alone is up to 0.6 % of the rate derived from it
+    assert ms > 0 and last["tracks_per_core_at_2hz"] == pytest.approx(1000 / (2 * ms), rel=0.5e-3 / ms + 1e-3)
     assert set(last["by_age_min"]) == {"0.2", "0.4"}
     assert last["by_age_min"]["0.4"]["estimates"] >= 2 * 6  # 2 tracks, 3 s at 2 Hz timed
     assert last["by_age_min"]["0.4"]["kept_samples"] > last["by_age_min"]["0.2"]["kept_samples"]
