@@ -199,6 +199,7 @@ class PayloadApp:
             capacity=p.capacity,
             max_gap_s=p.max_gap_s,
             max_extrapolation_s=p.max_extrapolation_s,
+            gimbal_attitude=config.gimbal.attitude,
         )
         self.boot = 0
         self.tracker: Tracker | None = None

@@ -20,10 +20,13 @@ import signal
 import sys
 from typing import Any
 
+from payload.cli_args import join_negative_values
 from payload.config import ConfigError, load_config, set_flag_overrides
 from payload.logs import setup_logging
 
 EXIT_OK, EXIT_FAILURE, EXIT_CONFIG = 0, 1, 2
+# options whose value may start with a minus sign (a southern or western origin, as written)
+NEGATIVE_VALUE_OPTIONS = ("--origin",)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -76,7 +79,8 @@ def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the payload (module doc); returns the exit status."""
-    args = _parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    args = _parser().parse_args(join_negative_values(argv, NEGATIVE_VALUE_OPTIONS))
     try:
         config = load_config(args.config, overrides_from_args(args))
         road_map = config.map.load(config.origin)  # read, placed and checked now: refused at start
@@ -92,10 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     app = PayloadApp(config, logger=log)
     app.road_map = road_map
     if road_map is not None:
-        x0, y0, x1, y1 = road_map.lanes.bounds
-        log.info("map %s: %d lanes over ENU x %.0f..%.0f m, y %.0f..%.0f m (%s)", road_map.path,
-                 len(road_map.lanes), x0, x1, y0, y1,
-                 "its projection" if road_map.placement.geo else "placed by map.offset_enu_m")
+        log.info("%s", road_map.describe())
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, app.request_stop)
     log.info("groundwatch-payload starting: uav %d, swarm %s, config %s", config.uav.id, config.uav.swarm,

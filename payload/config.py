@@ -49,6 +49,7 @@ __all__ = [
     "Config",
     "ConfigError",
     "FusionSection",
+    "GimbalSection",
     "MapSection",
     "MavlinkSection",
     "OriginSection",
@@ -283,6 +284,23 @@ class MavlinkSection:
 
 
 @dataclass(frozen=True)
+class GimbalSection:
+    """``[gimbal]``: how GIMBAL_DEVICE_ATTITUDE_STATUS's quaternion is read (with ``pose.mount = "gimbal"``).
+
+    ``attitude``: ``flags`` (as the report's flags say: roll and pitch against the horizon, yaw against
+    the heading or North; the gimbal protocol, PX4), ``body`` (relative to the vehicle body whatever
+    the flags say: ArduPilot's servo mount, MNT1_TYPE 1, which sends its servo angles under ROLL_LOCK |
+    PITCH_LOCK) or ``earth`` (the full attitude against North and the horizon, whatever the flags say).
+    payload.maths.frames.gimbal_rotation_to_ned.
+    """
+
+    attitude: str = "flags"
+
+    def __post_init__(self) -> None:
+        check_choice("gimbal.attitude", self.attitude, ("flags", "body", "earth"))
+
+
+@dataclass(frozen=True)
 class PoseSection:
     """``[pose]``: the pose buffer (payload.pose_buffer.PoseBuffer) and when a detection's pose is good.
 
@@ -509,6 +527,7 @@ class Config:
     mavlink: MavlinkSection
     origin: OriginSection = field(default_factory=OriginSection)
     pose: PoseSection = field(default_factory=PoseSection)
+    gimbal: GimbalSection = field(default_factory=GimbalSection)
     zenoh: ZenohSection = field(default_factory=ZenohSection)
     sensor: SensorSection = field(default_factory=SensorSection)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
@@ -528,6 +547,7 @@ _SECTIONS: dict[str, type] = {
     "origin": OriginSection,
     "mavlink": MavlinkSection,
     "pose": PoseSection,
+    "gimbal": GimbalSection,
     "zenoh": ZenohSection,
     "sensor": SensorSection,
     "tracker": TrackerConfig,

@@ -12,7 +12,9 @@ Three independent streams, each a ring of strictly increasing sample times on th
 linear for position, slerp for quaternions; gimbal samples whose flags differ are not blended, the
 nearer one is taken) and composes the sensor -> ENU rotation for the configured mount:
 
-- ``"gimbal"``: ``NED_TO_ENU @ sensor_rotation_to_ned(vehicle_q, gimbal_q, flags)`` (frames);
+- ``"gimbal"``: ``NED_TO_ENU @ gimbal_rotation_to_ned(vehicle_q, gimbal_q, flags, gimbal_attitude)``
+  (frames: the report read by its flags, as body-relative servo angles, or as an earth-frame attitude;
+  ``[gimbal] attitude`` in the configuration);
 - ``"fixed"``: ``NED_TO_ENU @ R(vehicle_q) R(mount_q)``, a sensor bolted to the airframe;
 - ``"earth"``: ``NED_TO_ENU``, an earth-stabilised sensor (the paper's case, sensor frame = NED).
 
@@ -35,11 +37,12 @@ import numpy as np
 import pymap3d
 
 from payload.maths.frames import (
+    GIMBAL_ATTITUDES,
     NED_TO_ENU,
     fixed_mount_rotation_to_ned,
+    gimbal_rotation_to_ned,
     gimbal_yaw_in_earth_frame,
     quaternion_to_rotation,
-    sensor_rotation_to_ned,
     validate_quaternion,
 )
 from payload.maths.pose_interp import STATUS_NAMES, STATUS_OK, bracket, lerp, slerp
@@ -144,6 +147,7 @@ class PoseBuffer:
         max_gap_s: a query needs a sample of each stream within this on both sides, s (pose_interp).
         max_extrapolation_s: how far outside a stream's sampled span it is extrapolated, s.
         max_distance_m: positions farther than this from the origin are refused (absurd), m.
+        gimbal_attitude: how a gimbal report is read, one of payload.maths.frames.GIMBAL_ATTITUDES.
     """
 
     def __init__(
@@ -156,6 +160,7 @@ class PoseBuffer:
         max_gap_s: float = 0.25,
         max_extrapolation_s: float = 0.1,
         max_distance_m: float = 1.0e6,
+        gimbal_attitude: str = "flags",
     ):
         if len(origin_geodetic) != 3:
             raise ValueError(f"origin_geodetic={origin_geodetic!r}: must be (lat_deg, lon_deg, alt_m)")
@@ -168,6 +173,9 @@ class PoseBuffer:
             raise ValueError(f"origin_geodetic alt_m={alt0!r}: must be finite")
         if mount not in MOUNTS:
             raise ValueError(f"mount={mount!r}: must be one of {MOUNTS}")
+        if gimbal_attitude not in GIMBAL_ATTITUDES:
+            raise ValueError(f"gimbal_attitude={gimbal_attitude!r}: must be one of {GIMBAL_ATTITUDES}")
+        self.gimbal_attitude = gimbal_attitude
         if mount == "fixed":
             if mount_q is None:
                 raise ValueError("mount_q=None: a 'fixed' mount needs the sensor's body-frame attitude (4,)")
@@ -351,7 +359,7 @@ class PoseBuffer:
         if ok.any():
             vq_ok = vq[ok]
             if self.mount == "gimbal":
-                R_ned = sensor_rotation_to_ned(vq_ok, gq[ok], gflags[ok])
+                R_ned = gimbal_rotation_to_ned(vq_ok, gq[ok], gflags[ok], self.gimbal_attitude)
             elif self.mount == "fixed":
                 R_ned = fixed_mount_rotation_to_ned(vq_ok, np.tile(self.mount_q, (vq_ok.shape[0], 1)))
             else:

@@ -31,8 +31,12 @@ import sys
 import threading
 
 from payload.adapters.zenoh_bus import ZenohSettings
+from payload.cli_args import join_negative_values
 
 __all__ = ["build_parser", "main", "run_config_from_args"]
+
+# options whose value may start with a minus sign (southern or western coordinates, ENU offsets), as written
+NEGATIVE_VALUE_OPTIONS = ("--origin", "--orbit-centre", "--traffic-offset", "--fov")
 
 _EPILOG_RUN = """\
 ports: instance i (uav i+1, MAVLink system i+1) listens on TCP base-port + 10 i (5760, 5770, ...: ArduPilot
@@ -193,6 +197,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="autopilot flavour on the wire (default ardupilot)",
     )
     u.add_argument("--frame", type=_frame, default="fixed_wing", help="fixed-wing (default) or multirotor")
+    u.add_argument(
+        "--mount", choices=("auto", "servo", "stabilised"), default="auto",
+        help="the gimbal: servo (ArduPilot's servo mount, MNT1_TYPE 1: body-relative servo angles under "
+        "horizon-lock flags), stabilised (reports as its flags say); default auto: servo for ardupilot, "
+        "stabilised for px4",
+    )
     u.add_argument(
         "--orbit-centre",
         type=_pair,
@@ -412,6 +422,7 @@ def run_config_from_args(args: argparse.Namespace):
         uavs=n,
         flavour=args.flavour,
         frame=args.frame,
+        mount=args.mount,
         orbit_centre_xy_m=args.orbit_centre,
         orbit_radius_m=args.orbit_radius,
         orbit_speed_mps=args.orbit_speed,
@@ -509,7 +520,8 @@ def _cmd_sumo(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    args = build_parser().parse_args(join_negative_values(argv, NEGATIVE_VALUE_OPTIONS))
     if args.command == "run":
         logging.basicConfig(
             level=getattr(logging, args.log_level),

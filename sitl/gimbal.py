@@ -11,6 +11,17 @@ What the gimbal reports is what ArduPilot reports in GIMBAL_DEVICE_ATTITUDE_STAT
 vehicle_yaw`` is relative to the vehicle's heading. Straight down is q = (0.7071, 0, -0.7071, 0).
 The earth-frame attitude is then ``q_earth = q_z(vehicle_yaw) * q_rel``.
 
+**The servo mount** (``mount="servo"``, ArduPilot's MNT1_TYPE 1, the emulated ArduPilot's default;
+AUTOPILOTS.md): no stabilisation of its own, ArduPilot drives its servos to the demanded earth-frame
+angles minus the vehicle's lean rotated into the gimbal's yaw (AP_Mount_Servo::update_angle_outputs:
+``lean = rotate((roll_v, pitch_v), -yaw_bf)``, ``roll_s = roll_d - lean_x``, ``pitch_s = pitch_d -
+lean_y``, ``yaw_s = yaw_bf``, each clamped to the mount's limits), and reports those servo angles,
+relative to the body, as the ZYX quaternion under the same flags 44. The camera looks along
+``R(q_vehicle) R(q_servo)``: where ArduPilot aimed it only to first order in the lean (a few degrees
+off in a 30 deg bank). :meth:`GimbalAngles.quaternion_reported` is what goes on the wire,
+:meth:`GimbalAngles.sensor_to_ned` where the camera looks. ``mount="stabilised"`` is a self-stabilising
+gimbal that reports as its flags say (PX4, brushless gimbals).
+
 Pointing modes: :class:`FixedPointing` (pitch and yaw, yaw in the vehicle or the earth frame),
 :class:`RoiPointing` (look at an ENU point; MAV_CMD_DO_SET_ROI_LOCATION) and
 :class:`FollowPointing` (look at ``target(t_s)``, a callable returning an ENU point). The
@@ -38,6 +49,8 @@ FLAG_YAW_IN_EARTH_FRAME = 64
 ARDUPILOT_FLAGS = FLAG_ROLL_LOCK | FLAG_PITCH_LOCK | FLAG_YAW_IN_VEHICLE_FRAME  # 44, AUTOPILOTS.md
 
 TWO_PI = 2.0 * math.pi
+MOUNTS = ("stabilised", "servo")
+SERVO_ROLL_LIMITS_RAD = (math.radians(-30.0), math.radians(30.0))  # ArduPilot's MNT1_ROLL_MIN/MAX defaults
 
 
 def wrap_pi(angle_rad: float) -> float:
@@ -74,6 +87,33 @@ class GimbalAngles:
     pitch_rad: float
     yaw_rel_rad: float
     yaw_earth_rad: float
+    mount: str = "stabilised"
+    vehicle_roll_rad: float = 0.0
+    vehicle_pitch_rad: float = 0.0
+    pitch_limits_rad: tuple[float, float] = (-math.pi / 2, math.radians(20.0))
+
+    def servo_angles(self) -> tuple[float, float, float]:
+        """(roll, pitch, yaw) of a servo mount's servos, relative to the body (module docstring)."""
+        c, s_ = math.cos(-self.yaw_rel_rad), math.sin(-self.yaw_rel_rad)
+        lean_x = self.vehicle_roll_rad * c - self.vehicle_pitch_rad * s_
+        lean_y = self.vehicle_roll_rad * s_ + self.vehicle_pitch_rad * c
+        roll = min(max(self.roll_rad - lean_x, SERVO_ROLL_LIMITS_RAD[0]), SERVO_ROLL_LIMITS_RAD[1])
+        pitch = min(max(self.pitch_rad - lean_y, self.pitch_limits_rad[0]), self.pitch_limits_rad[1])
+        return roll, pitch, self.yaw_rel_rad
+
+    def quaternion_reported(self) -> np.ndarray:
+        """GIMBAL_DEVICE_ATTITUDE_STATUS ``q`` as the mount sends it (4,): the servo angles of a servo
+        mount, :meth:`quaternion_relative` of a stabilised one."""
+        if self.mount == "servo":
+            return euler_zyx_to_quaternion(*self.servo_angles())
+        return self.quaternion_relative()
+
+    def sensor_to_ned(self, vehicle_q: np.ndarray) -> np.ndarray | None:
+        """Where a servo mount's camera looks, sensor -> NED (3, 3): ``R(vehicle_q) R(servo)``; None for
+        a stabilised gimbal (its earth-frame angles say it: sitl.sensor_model.sensor_to_enu_rotation)."""
+        if self.mount != "servo":
+            return None
+        return _rotation(np.asarray(vehicle_q, dtype=float)) @ _rotation(self.quaternion_reported())
 
     def quaternion_relative(self) -> np.ndarray:
         """GIMBAL_DEVICE_ATTITUDE_STATUS ``q`` (w, x, y, z) for flags 44: ZYX(roll, pitch, yaw_rel), (4,)."""
@@ -128,6 +168,21 @@ class FollowPointing:
 Pointing = FixedPointing | RoiPointing | FollowPointing
 
 
+def default_mount(flavour: str) -> str:
+    """The mount an emulated autopilot of ``flavour`` carries: ArduPilot's servo mount (MNT1_TYPE 1, what
+    its SITL simulates and reports), a stabilised gimbal for PX4."""
+    return "servo" if flavour == "ardupilot" else "stabilised"
+
+
+def _rotation(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
 def _slew(current: float, demand: float, max_step: float | None) -> float:
     """Move ``current`` towards ``demand`` by at most ``max_step`` (both angles; shortest way)."""
     delta = wrap_pi(demand - current)
@@ -150,6 +205,7 @@ class Gimbal:
         pointing: Pointing | None = None,
         pitch_limits_rad: tuple[float, float] = (-math.pi / 2, math.radians(20.0)),
         max_rate_rps: float | None = math.radians(90.0),
+        mount: str = "stabilised",
     ):
         lo, hi = (float(pitch_limits_rad[0]), float(pitch_limits_rad[1]))
         if not (math.isfinite(lo) and math.isfinite(hi)) or not -math.pi / 2 <= lo < hi <= math.pi / 2:
@@ -158,6 +214,9 @@ class Gimbal:
             )
         if max_rate_rps is not None and (not math.isfinite(max_rate_rps) or max_rate_rps <= 0.0):
             raise ValueError(f"max_rate_rps={max_rate_rps!r}: must be a finite number > 0, or None (instant)")
+        if mount not in MOUNTS:
+            raise ValueError(f"mount={mount!r}: must be one of {MOUNTS}")
+        self.mount = mount
         self.pitch_limits_rad = (lo, hi)
         self.max_rate_rps = max_rate_rps
         self._neutral: Pointing = pointing if pointing is not None else FixedPointing()
@@ -226,5 +285,9 @@ class Gimbal:
                 pitch_rad=pitch,
                 yaw_rel_rad=yaw_rel,
                 yaw_earth_rad=(pose.yaw_rad + yaw_rel) % TWO_PI,
+                mount=self.mount,
+                vehicle_roll_rad=float(pose.roll_rad),
+                vehicle_pitch_rad=float(pose.pitch_rad),
+                pitch_limits_rad=self.pitch_limits_rad,
             )
             return self._angles

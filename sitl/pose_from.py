@@ -5,7 +5,12 @@ program flies (ArduPilot SITL, PX4 SITL, or our own emulated vehicle in tests). 
 with pymavlink (MAVLink 2, sitl._mavlink2) on any mavutil URL (``tcp:HOST:PORT``, ``udpin:HOST:PORT``,
 ``udpout:HOST:PORT``), and then, like a ground station (AUTOPILOTS.md):
 
-- it sends a 1 Hz HEARTBEAT as a GCS (MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID) from ``source_system``;
+- it sends a 1 Hz HEARTBEAT as a component of the vehicle's own system (MAV_TYPE_ONBOARD_CONTROLLER,
+  MAV_AUTOPILOT_INVALID, component ``source_component``, MAV_COMP_ID_ONBOARD_COMPUTER2 = 192 by default:
+  the payload is 191). Not as a ground station: ArduPilot takes any heartbeat from system 255
+  (SYSID_MYGCS) for its GCS, and its GCS failsafe would then watch this reader. The system id is
+  ``source_system`` when given, else the vehicle's, learned from its first heartbeat (until then
+  ``PROVISIONAL_SYSTEM`` 1, so that a UDP vehicle hears something);
 - the first HEARTBEAT of an autopilot names the target (its system and component);
 - it asks for GLOBAL_POSITION_INT, ATTITUDE and GIMBAL_DEVICE_ATTITUDE_STATUS at ``stream_hz`` and
   SYSTEM_TIME at 1 Hz with SET_MESSAGE_INTERVAL, and from the second attempt on also with
@@ -18,8 +23,11 @@ Euler angles, or ATTITUDE_QUATERNION when sent, as a body -> NED quaternion) and
 and flags). :meth:`MavlinkPoseSource.pose_at` interpolates each stream between the samples either
 side of ``t`` (position linearly, quaternions by normalised linear interpolation), refusing a gap
 longer than ``max_gap_s``; the sensor -> ENU rotation is payload's composition of the vehicle and
-gimbal quaternions with the gimbal's flags (payload.maths.frames.sensor_rotation_to_enu), as the
-payload itself will compose them. A vehicle without a gimbal report (no mount configured) gets a
+gimbal quaternions (payload.maths.frames.gimbal_rotation_to_ned) read as ``gimbal_attitude`` says:
+where the real mount points, the sensor's truth. ``"auto"`` (the default) is ``"body"`` for ArduPilot,
+whose servo mount (MNT1_TYPE 1, the mount of its SITL) reports the servo angles relative to the body
+under horizon-lock flags (AUTOPILOTS.md), and ``"flags"`` for any other autopilot. A vehicle without
+a gimbal report (no mount configured) gets a
 virtual gimbal (sitl.gimbal, ``fallback_pointing``: the paper's earth-stabilised sensor by default)
 once ``grace_s`` wall seconds have passed since the first position without one.
 
@@ -47,7 +55,7 @@ import sitl._mavlink2  # noqa: F401  -- MAVLink 2 before pymavlink is imported
 import numpy as np
 from pymavlink import mavutil
 
-from payload.maths.frames import sensor_rotation_to_enu
+from payload.maths.frames import GIMBAL_ATTITUDES, NED_TO_ENU, gimbal_rotation_to_ned
 from sitl.flight import FlightPose, euler_zyx_to_quaternion
 from sitl.geodetic import GeodeticOrigin
 from sitl.gimbal import ARDUPILOT_FLAGS, FixedPointing, Gimbal, Pointing
@@ -60,6 +68,7 @@ M = mavutil.mavlink
 _LOG = logging.getLogger("sitl.pose_from")
 EARTH_STABILISED = FixedPointing(pitch_rad=0.0, yaw_rad=0.0, yaw_in_earth_frame=True)  # sensor frame == NED
 REQUEST_RETRY_S = 2.0
+PROVISIONAL_SYSTEM = 1  # ArduPilot's and PX4's default SYSID_THISMAV / MAV_SYS_ID
 REBOOT_BACKSTEP_S = 1.0
 _POSE_MESSAGES = ("GLOBAL_POSITION_INT", "ATTITUDE", "GIMBAL_DEVICE_ATTITUDE_STATUS")
 _GROUPS = (M.MAV_DATA_STREAM_POSITION, M.MAV_DATA_STREAM_EXTRA1, M.MAV_DATA_STREAM_EXTRA3)
@@ -123,20 +132,21 @@ class MavlinkPoseSource:
         url: str,
         origin: GeodeticOrigin | None = None,
         *,
-        source_system: int = 255,
-        source_component: int = 190,
+        source_system: int | None = None,
+        source_component: int = M.MAV_COMP_ID_ONBOARD_COMPUTER2,
         stream_hz: float = 10.0,
         fallback_pointing: Pointing = EARTH_STABILISED,
         grace_s: float = 2.0,
         max_gap_s: float = 1.0,
         keep_s: float = 60.0,
         need_unix_time: bool = False,
+        gimbal_attitude: str = "auto",
         wall: Callable[[], float] = time.monotonic,
     ):
         if not isinstance(url, str) or ":" not in url:
             raise ValueError(f"pose_from={url!r}: must be a mavutil URL such as tcp:127.0.0.1:5760")
         for name, v, lo, hi in (
-            ("source_system", source_system, 1, 255),
+            ("source_system", PROVISIONAL_SYSTEM if source_system is None else source_system, 1, 254),
             ("source_component", source_component, 1, 255),
         ):
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
@@ -149,9 +159,16 @@ class MavlinkPoseSource:
         ):
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}={v!r}: must be a finite number > 0")
+        if gimbal_attitude != "auto" and gimbal_attitude not in GIMBAL_ATTITUDES:
+            raise ValueError(
+                f"gimbal_attitude={gimbal_attitude!r}: must be auto or one of {GIMBAL_ATTITUDES}"
+            )
+        self.gimbal_attitude_setting = gimbal_attitude
         self.url = url
         self.origin = origin
-        self.source_system, self.source_component = source_system, source_component
+        self.learn_system = source_system is None
+        self.source_system = PROVISIONAL_SYSTEM if source_system is None else source_system
+        self.source_component = source_component
         self.stream_hz = float(stream_hz)
         self.grace_s = float(grace_s)
         self.max_gap_s = float(max_gap_s)
@@ -306,7 +323,15 @@ class MavlinkPoseSource:
         (gq0, _), (gq1, flags1), gw = g
         flags = int(g[0][1] if gw < 0.5 else flags1)
         q_g = nlerp(gq0, gq1, gw)
-        return SensorPose(float(t_s), pos, vel, q_v, q_g, flags, sensor_rotation_to_enu(q_v, q_g, flags))
+        R = NED_TO_ENU @ gimbal_rotation_to_ned(q_v, q_g, flags, self.gimbal_attitude)
+        return SensorPose(float(t_s), pos, vel, q_v, q_g, flags, R)
+
+    @property
+    def gimbal_attitude(self) -> str:
+        """How the vehicle's gimbal reports are read (``"auto"`` resolved by the autopilot heard)."""
+        if self.gimbal_attitude_setting != "auto":
+            return self.gimbal_attitude_setting
+        return "body" if self.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA else "flags"
 
     def _virtual_pose(self, t_s: float, pos: np.ndarray, vel: np.ndarray, q_v: np.ndarray) -> SensorPose:
         w, x, y, z = q_v
@@ -335,7 +360,9 @@ class MavlinkPoseSource:
             now = time.monotonic()
             try:
                 if now >= next_hb:
-                    conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE)
+                    conn.mav.heartbeat_send(
+                        M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE
+                    )
                     next_hb = now + 1.0
                 if self.target_system is not None and now >= next_request and not self._streaming():
                     self._request_streams(attempts)
@@ -397,6 +424,10 @@ class MavlinkPoseSource:
             ):
                 self.target_system, self.target_component = src, msg.get_srcComponent()
                 self.vehicle_type, self.autopilot = msg.type, msg.autopilot
+                if self.learn_system:  # from now on a component of the vehicle's own system
+                    self.source_system = src
+                    if self._conn is not None:
+                        self._conn.mav.srcSystem = src
                 _LOG.info("pose_from %s: vehicle sysid %d compid %d", self.url, src, self.target_component)
             return
         if src != self.target_system:

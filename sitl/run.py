@@ -40,7 +40,7 @@ from payload.adapters.zenoh_bus import Bus, ZenohSettings
 from sitl.clock import SimClock
 from sitl.flavours import ARDUPILOT, FIXED_WING, FLAVOURS, FRAMES, PX4
 from sitl.geodetic import GeodeticOrigin
-from sitl.gimbal import FixedPointing, FollowPointing, Gimbal, Pointing, RoiPointing
+from sitl.gimbal import MOUNTS, FixedPointing, FollowPointing, Gimbal, Pointing, RoiPointing, default_mount
 from sitl.record import RunRecorder
 from sitl.sensor_bias import BiasParams
 from sitl.sensor_model import NO_NOISE, NOISE_PROFILES, SensorModel, SensorNoise, profile_noise
@@ -247,7 +247,9 @@ class RunConfig:
 
     Traffic: ``scenario`` (built-in name) or ``traffic_path``; ``scenario_vehicles`` (town size),
     ``traffic_duration_s`` (built-in scenarios' length), ``seed``, ``traffic_offset_xy_m`` (file
-    traffic shift). UAVs: ``uavs``, ``flavour``, ``frame``, orbit ``orbit_centre_xy_m`` (None: the
+    traffic shift). UAVs: ``uavs``, ``flavour``, ``frame``, ``mount`` (``servo``: ArduPilot's servo mount,
+    body-relative servo angles under horizon flags; ``stabilised``; ``auto``: servo for ArduPilot,
+    stabilised for PX4; sitl.gimbal), orbit ``orbit_centre_xy_m`` (None: the
     paper's for a scenario, the traffic's centre for a file), ``orbit_radius_m``, ``orbit_speed_mps``;
     ports ``base_port`` (0: free), ``udp`` on/off, ``udp_base_port`` (None: the flavour's),
     ``udp_waits_for_tcp``, ``stream_rate_hz`` (ArduPilot SRn_* defaults; 0 = streams off until
@@ -274,6 +276,7 @@ class RunConfig:
     uavs: int = 2
     flavour: str = ARDUPILOT
     frame: str = FIXED_WING
+    mount: str = "auto"
     orbit_centre_xy_m: tuple[float, float] | None = None
     orbit_radius_m: float = ORBIT_RADIUS_M
     orbit_speed_mps: float = ORBIT_SPEED_MPS
@@ -319,6 +322,8 @@ class RunConfig:
             )
         if self.flavour not in FLAVOURS:
             raise ValueError(f"flavour={self.flavour!r}: must be one of {FLAVOURS}")
+        if self.mount != "auto" and self.mount not in MOUNTS:
+            raise ValueError(f"mount={self.mount!r}: must be auto or one of {MOUNTS}")
         if self.frame not in FRAMES:
             raise ValueError(f"frame={self.frame!r}: must be one of {FRAMES}")
         n = len(self.pose_from) if self.pose_from else self.uavs
@@ -583,7 +588,8 @@ class Run:
                 sr_rates_hz=sr,
                 statustext_jsonl=self.recorder.statustext_path(i + 1) if self.recorder else None,
             )
-            gimbal = Gimbal(pointing_for(spec, self.traffic, self.centre_xy_m))
+            mount = default_mount(cfg.flavour) if cfg.mount == "auto" else cfg.mount
+            gimbal = Gimbal(pointing_for(spec, self.traffic, self.centre_xy_m), mount=mount)
             vehicle = Vehicle(vcfg, u.flight, clock=self.clock, gimbal=gimbal)
             sensor = UavSensor(
                 self._sensor_config(i, 0.0, clock_offset),

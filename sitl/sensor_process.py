@@ -58,6 +58,8 @@ from sitl.sensor_bias import BiasParams, UavBias
 from sitl.sensor_model import Detections, SensorModel, SensorNoise, scan, sensor_to_enu_rotation, wrap_angle
 from sitl.traffic.truth import Traffic
 
+_NED_TO_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+
 __all__ = [
     "EmulatedPose",
     "PoseSource",
@@ -114,8 +116,9 @@ class EmulatedPose:
     The replica has the vehicle gimbal's limits and slew rate and, at each :meth:`pose_at`, takes the
     pointing the vehicle's gimbal holds now (fixed, ROI, follow, as commanded over MAVLink), so it
     points where the vehicle reports. Its rotation is ``sensor_to_enu_rotation(roll, pitch,
-    yaw_earth)`` of the gimbal angles (sitl.sensor_model): the sitl side's own geometry, which the
-    payload's composition of the reported quaternions must reproduce. Call in time order.
+    yaw_earth)`` of the gimbal angles (sitl.sensor_model), or for a servo mount ``R(vehicle) R(servo)``,
+    where its servos put the camera (sitl.gimbal): the sitl side's own geometry, which the payload's
+    composition of the reported quaternions must reproduce. Call in time order.
     """
 
     def __init__(self, flight, gimbal: Gimbal, clock: SimClock):
@@ -124,7 +127,7 @@ class EmulatedPose:
         self.flight = flight
         self.gimbal = gimbal
         self.clock = clock
-        self._replica = Gimbal(gimbal.pointing, gimbal.pitch_limits_rad, gimbal.max_rate_rps)
+        self._replica = Gimbal(gimbal.pointing, gimbal.pitch_limits_rad, gimbal.max_rate_rps, gimbal.mount)
 
     def now_s(self) -> float:
         return self.clock.now_s()
@@ -136,14 +139,17 @@ class EmulatedPose:
         fp: FlightPose = self.flight.pose(t_s)
         self._replica.set_pointing(self.gimbal.pointing)
         g = self._replica.update(fp)
+        vq = fp.quaternion_wxyz()
+        servo = g.sensor_to_ned(vq)  # a servo mount looks where its servos put it (sitl.gimbal)
         return SensorPose(
             t_s=float(t_s),
             pos_enu=np.asarray(fp.pos_enu, dtype=float),
             vel_enu=np.asarray(fp.vel_enu, dtype=float),
-            vehicle_q=fp.quaternion_wxyz(),
-            gimbal_q=g.quaternion_relative(),
+            vehicle_q=vq,
+            gimbal_q=g.quaternion_reported(),
             gimbal_flags=ARDUPILOT_FLAGS,
-            sensor_to_enu=sensor_to_enu_rotation(g.roll_rad, g.pitch_rad, g.yaw_earth_rad),
+            sensor_to_enu=(sensor_to_enu_rotation(g.roll_rad, g.pitch_rad, g.yaw_earth_rad) if servo is None
+                           else _NED_TO_ENU @ servo),
         )
 
 

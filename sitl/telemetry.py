@@ -265,7 +265,7 @@ class TelemetryEncoder:
 
     # --- gimbal --------------------------------------------------------------------------------
     def gimbal_device_attitude_status(self, s: VehicleState):
-        q = [float(c) for c in s.gimbal.quaternion_relative()]
+        q = [float(c) for c in s.gimbal.quaternion_reported()]
         return mavlink.MAVLink_gimbal_device_attitude_status_message(
             0, 0, s.time_boot_ms, ARDUPILOT_FLAGS, q, NAN, NAN, NAN, 0, NAN, NAN, GIMBAL_DEVICE_ID
         )

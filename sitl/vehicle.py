@@ -41,7 +41,7 @@ from sitl.clock import SimClock
 from sitl.commands import CommandHandler, CommandRequest
 from sitl.flavours import flavour_named
 from sitl.flight import FlightPose
-from sitl.gimbal import Gimbal
+from sitl.gimbal import Gimbal, default_mount
 from sitl.links import Link, TcpConnection, TcpServer, UdpInput, UdpOutput
 from sitl.params import ARDUPILOT_SERIAL_CHANNELS, Param, default_params, sr_param_name
 from sitl.statustext_log import StatusTextLog
@@ -78,7 +78,8 @@ class Vehicle:
         self.config = config
         self.flight = flight
         self.clock = clock if clock is not None else SimClock()
-        self.gimbal = gimbal if gimbal is not None else Gimbal()
+        # ArduPilot's mount of its SITL is the servo mount (MNT1_TYPE 1; sitl.gimbal, AUTOPILOTS.md)
+        self.gimbal = gimbal if gimbal is not None else Gimbal(mount=default_mount(config.flavour))
         self.flavour = flavour_named(config.flavour)
         self.sysid = config.system_id
         self.encoder = TelemetryEncoder(self.flavour, config.frame, self.sysid, self.gimbal)

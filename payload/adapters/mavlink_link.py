@@ -380,6 +380,7 @@ class MavlinkLink:
         self.state = "disconnected"
         self.flavour: str | None = None
         self.system_id: int | None = config.system_id
+        self._last_seq: dict[tuple[int, int], int] = {}  # per sender, for the sequence-gap counts
         self.autopilot_type: int | None = None
         self.counters: Counter[str] = Counter()
         self._conn = None
@@ -449,8 +450,11 @@ class MavlinkLink:
 
     def close(self) -> None:
         """Close the connection for good (also stops telling the process's security reports); logs
-        the signing refusals counted, if any."""
+        the link's counters and the signing refusals counted, if any."""
         self._remove_sink()
+        if self.counters:
+            counts = self.counters_snapshot()
+            _LOG.info("MAVLink link counters: %s", " ".join(f"{k}={v}" for k, v in sorted(counts.items())))
         refused = self.signing_gate.snapshot()
         if refused and self._conn is not None:
             _LOG.info("MAVLink link closed: %s", " ".join(f"{k}={v}" for k, v in sorted(refused.items())))
@@ -540,7 +544,7 @@ class MavlinkLink:
 
     def _close_conn(self) -> None:
         if self._conn is not None:
-            self.counters["packets_lost"] += max(0, getattr(self._conn, "mav_loss", 0))
+            self._last_seq.clear()  # a new connection starts new sequences
             with contextlib.suppress(Exception):
                 self._conn.close()
             self._conn = None
@@ -674,6 +678,7 @@ class MavlinkLink:
             self.counters["frames_bad"] += 1
             return
         self.counters["frames_received"] += 1
+        self._count_sequence(msg)
         if t == "HEARTBEAT":
             self._on_heartbeat(msg, now)
             return
@@ -693,6 +698,22 @@ class MavlinkLink:
         handler = _HANDLERS.get(t)
         if handler is not None:
             handler(self, msg, now)
+
+    def _count_sequence(self, msg) -> None:
+        """Sequence gaps per sender (system, component): the autopilot's in ``packets_lost``, every other
+        sender's in ``packets_lost_foreign``. ArduPilot routes other ports' frames onto this link with
+        their own sequence numbers, and senders that share an identity (two clients as 255/190)
+        interleave theirs: their gaps say nothing about this link (AUTOPILOTS.md)."""
+        key = (msg.get_srcSystem(), msg.get_srcComponent())
+        seq = msg.get_seq()
+        last = self._last_seq.get(key)
+        self._last_seq[key] = seq
+        if last is None:
+            return
+        gap = (seq - last - 1) % 256
+        if gap:
+            own = key == (self.system_id, self.config.autopilot_component)
+            self.counters["packets_lost" if own else "packets_lost_foreign"] += gap
 
     def _on_heartbeat(self, msg, now: float) -> None:
         cfg = self.config
@@ -1007,7 +1028,8 @@ class MavlinkLink:
     # --- reporting -----------------------------------------------------------------------------
     def counters_snapshot(self) -> dict[str, int]:
         """A copy of the counters. Names: connect_attempts, connect_failures, connects, link_up,
-        link_lost, tcp_closed, io_errors, poll_errors, packets_lost (sequence gaps), frames_received,
+        link_lost, tcp_closed, io_errors, poll_errors, packets_lost (the autopilot's sequence gaps),
+        packets_lost_foreign (other senders' gaps: routed frames, shared ids), frames_received,
         frames_bad (CRC/parse), frames_foreign (other systems/components), heartbeats_sent,
         heartbeats_received, stream_requests_sent / _accepted / _refused / _unanswered,
         stream_rerequests, data_stream_requests, pose_unmapped (no clock mapping yet),
@@ -1021,9 +1043,6 @@ class MavlinkLink:
         with self._poll_lock, self._text_lock:
             out = dict(self.counters)
         out.update(self.signing_gate.snapshot())
-        conn = self._conn
-        if conn is not None:
-            out["packets_lost"] = out.get("packets_lost", 0) + max(0, getattr(conn, "mav_loss", 0))
         return out
 
 

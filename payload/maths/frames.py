@@ -21,6 +21,13 @@ do not change the frame of the report. ArduPilot sends flags 44 = ROLL_LOCK | PI
 YAW_IN_VEHICLE_FRAME; a camera looking straight down reports q ~= (0.7071, 0, -0.7071, 0).
 So ``R_sensor->NED = Rz(vehicle yaw) R(q_gimbal)`` (vehicle-frame yaw) or ``R(q_gimbal)``
 (earth-frame yaw); the vehicle's roll and pitch do not enter.
+
+Not every gimbal reports as its flags say (:data:`GIMBAL_ATTITUDES`, :func:`gimbal_rotation_to_ned`):
+ArduPilot's servo mount (MNT1_TYPE 1) sends the servo angles it drives, relative to the vehicle body,
+under the flags ROLL_LOCK | PITCH_LOCK (| YAW_IN_VEHICLE_FRAME): read them as body-relative,
+``R = R(q_vehicle) R(q_gimbal)`` (the vehicle's roll and pitch enter). Banked 28 deg in a circle,
+reading such a report by its flags put the boresight a median 16 deg off (AUTOPILOTS.md). A gimbal
+that reports its full attitude against North and the horizon is ``"earth"``: ``R = R(q_gimbal)``.
 """
 
 from __future__ import annotations
@@ -34,11 +41,13 @@ __all__ = [
     "GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME",
     "GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME",
     "GIMBAL_DEVICE_FLAGS_YAW_LOCK",
+    "GIMBAL_ATTITUDES",
     "NED_TO_ENU",
     "QUATERNION_NORM_TOLERANCE",
     "enu_to_ned",
     "euler_to_quaternion",
     "fixed_mount_rotation_to_ned",
+    "gimbal_rotation_to_ned",
     "gimbal_yaw_in_earth_frame",
     "ned_to_enu",
     "quaternion_multiply",
@@ -60,6 +69,11 @@ GIMBAL_DEVICE_FLAGS_PITCH_LOCK = 8
 GIMBAL_DEVICE_FLAGS_YAW_LOCK = 16
 GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME = 32
 GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME = 64
+
+#: How a GIMBAL_DEVICE_ATTITUDE_STATUS quaternion is read (module docstring): as its ``flags`` say
+#: (the gimbal protocol), relative to the vehicle ``body`` (ArduPilot's servo mount, whatever its flags
+#: say), or as the full attitude against the ``earth`` (NED), whatever its flags say.
+GIMBAL_ATTITUDES = ("flags", "body", "earth")
 
 #: A quaternion whose norm is off 1 by more than this is refused; smaller deviations (float32
 #: transport, an autopilot's own rounding) are normalised away.
@@ -284,6 +298,26 @@ def sensor_rotation_to_enu(
 ) -> np.ndarray:
     """Rotation sensor -> ENU, ``NED_TO_ENU @ sensor_rotation_to_ned(...)``, (3, 3) or (n, 3, 3)."""
     return NED_TO_ENU @ sensor_rotation_to_ned(vehicle_q, gimbal_q, gimbal_flags)
+
+
+def gimbal_rotation_to_ned(
+    vehicle_q: np.ndarray, gimbal_q: np.ndarray, gimbal_flags: int | np.ndarray, attitude: str = "flags"
+) -> np.ndarray:
+    """Rotation sensor -> NED of a gimbal report read as ``attitude`` says (:data:`GIMBAL_ATTITUDES`).
+
+    ``"flags"``: :func:`sensor_rotation_to_ned` (the report's flags decide); ``"body"``: the angles are
+    relative to the vehicle body, ``R(vehicle_q) R(gimbal_q)``; ``"earth"``: ``R(gimbal_q)``. Shapes as
+    :func:`sensor_rotation_to_ned`; the flags are checked in every case (both yaw-frame flags: refused).
+    """
+    if attitude not in GIMBAL_ATTITUDES:
+        raise ValueError(f"attitude={attitude!r}: must be one of {GIMBAL_ATTITUDES}")
+    if attitude == "flags":
+        return sensor_rotation_to_ned(vehicle_q, gimbal_q, gimbal_flags)
+    gimbal_yaw_in_earth_frame(gimbal_flags)  # refuses malformed flags as the "flags" reading does
+    R_gimbal = quaternion_to_rotation(validate_quaternion(gimbal_q, "gimbal_q"))
+    if attitude == "earth":
+        return R_gimbal
+    return quaternion_to_rotation(validate_quaternion(vehicle_q, "vehicle_q")) @ R_gimbal
 
 
 def fixed_mount_rotation_to_ned(vehicle_q: np.ndarray, mount_q: np.ndarray) -> np.ndarray:

@@ -184,6 +184,7 @@ def payload_config(
     state_dir: Path,
     extra: str = "",
     mavlink_extra: str = "",
+    gimbal_attitude: str = "body",
 ) -> Path:
     """Write a payload TOML for the tests (scouting off, loopback only). ``extra``: more TOML tables.
 
@@ -191,7 +192,10 @@ def payload_config(
     CPU is K/10 s late in message time, and an emulated vehicle stalled 50 ms leaves a K/20 s hole in
     its pose streams. Tests pass ``SPEEDUP_SLACK``: the peers' time-out and the pose gap allowed are
     widened to match (liveliness, not the time-out, is what removes a peer that stops; interpolating
-    an orbit at 25 m/s over 1.5 s is off by 0.35 m), and a detection waits longer for its pose."""
+    an orbit at 25 m/s over 1.5 s is off by 0.35 m), and a detection waits longer for its pose.
+
+    ``gimbal_attitude``: ``[gimbal] attitude``, ``body`` for the emulated ArduPilot's servo mount (and a
+    real ArduPilot SITL's), ``flags`` for PX4's stabilised gimbal (payload.config.GimbalSection)."""
     text = f"""
 [uav]
 id = {uav_id}
@@ -205,6 +209,8 @@ mode = "peer"
 listen = {json.dumps(listen)}
 connect = {json.dumps(connect)}
 multicast_scouting = false
+[gimbal]
+attitude = "{gimbal_attitude}"
 [process]
 status_interval_s = 1.0
 state_directory = "{state_dir}"

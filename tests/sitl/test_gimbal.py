@@ -8,9 +8,17 @@ import math
 import numpy as np
 import pytest
 
-from payload.maths.frames import sensor_rotation_to_enu
+from payload.maths.frames import NED_TO_ENU, gimbal_rotation_to_ned, sensor_rotation_to_enu
 from sitl.flight import FlightPose, OrbitFlight
-from sitl.gimbal import ARDUPILOT_FLAGS, FixedPointing, Gimbal, GimbalAngles, look_angles, wrap_pi
+from sitl.gimbal import (
+    ARDUPILOT_FLAGS,
+    FixedPointing,
+    Gimbal,
+    GimbalAngles,
+    RoiPointing,
+    look_angles,
+    wrap_pi,
+)
 
 
 def _pose(t_s=0.0, pos=(0.0, 0.0, 500.0), yaw=0.3, roll=-0.2, pitch=0.05) -> FlightPose:
@@ -118,3 +126,53 @@ def test_bad_gimbal_arguments_name_the_field():
         Gimbal().point_fixed(float("nan"))
     with pytest.raises(ValueError, match="target"):
         Gimbal().follow(42)
+
+
+# --- ArduPilot's servo mount (MNT1_TYPE 1): body-relative servo angles under horizon flags ---------------
+def _servo_angles_of(pose: FlightPose, target: np.ndarray) -> GimbalAngles:
+    g = Gimbal(pointing=RoiPointing(tuple(target)), max_rate_rps=None, mount="servo")
+    return g.update(pose)
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return math.degrees(math.acos(float(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+
+
+def test_servo_mount_level_reports_the_demand_itself():
+    pose = _pose(roll=0.0, pitch=0.0, yaw=0.7)
+    a = _servo_angles_of(pose, np.array([300.0, 200.0, 0.0]))
+    np.testing.assert_allclose(a.quaternion_reported(), a.quaternion_relative(), atol=1e-12)
+    R = a.sensor_to_ned(pose.quaternion_wxyz())
+    los = np.array([300.0, 200.0, -500.0])
+    assert _angle_deg(NED_TO_ENU @ R[:, 0], los) < 1e-6
+
+
+def test_servo_mount_in_a_bank_reports_body_angles_and_looks_to_first_order_where_aimed():
+    """A 28 deg bank (a copter circling, AUTOPILOTS.md): the reported roll holds the lean's correction
+    (~ -28 deg, not the horizon's 0), the camera looks along R(vehicle) R(servo), near the target (the
+    servo law is first order in the lean), and reading the report by its flags is off by about the bank."""
+    pose = _pose(roll=math.radians(28.0), pitch=math.radians(-4.0), yaw=1.2, pos=(0.0, 0.0, 100.0))
+    target = np.array([60.0, -40.0, 0.0])
+    a = _servo_angles_of(pose, target)
+    roll_s, _, yaw_s = a.servo_angles()
+    assert yaw_s == pytest.approx(a.yaw_rel_rad)
+    # the lean rotated into the gimbal's yaw (AP_Mount_Servo): -(roll cos yaw + pitch sin yaw)
+    assert math.degrees(roll_s) == pytest.approx(-(28.0 * math.cos(yaw_s) - 4.0 * math.sin(yaw_s)), abs=1e-9)
+    vq = pose.quaternion_wxyz()
+    R_body = NED_TO_ENU @ gimbal_rotation_to_ned(vq, a.quaternion_reported(), ARDUPILOT_FLAGS, "body")
+    np.testing.assert_allclose(R_body, NED_TO_ENU @ a.sensor_to_ned(pose.quaternion_wxyz()), atol=1e-12)
+    los = target - pose.pos_enu
+    body_err = _angle_deg(R_body[:, 0], los)
+    flags_err = _angle_deg(sensor_rotation_to_enu(pose.quaternion_wxyz(), a.quaternion_reported(),
+                                                  ARDUPILOT_FLAGS)[:, 0], los)
+    assert body_err < 8.0 < 12.0 < flags_err, (body_err, flags_err)
+
+
+def test_mount_is_checked_and_ardupilot_defaults_to_servo():
+    from sitl.gimbal import default_mount
+
+    assert (default_mount("ardupilot"), default_mount("px4")) == ("servo", "stabilised")
+    with pytest.raises(ValueError, match="mount"):
+        Gimbal(mount="brushless")
+    a = Gimbal(mount="stabilised").update(_pose())
+    assert a.sensor_to_ned(_pose().quaternion_wxyz()) is None

@@ -22,7 +22,7 @@ from sitl._mavlink2 import mavlink
 from sitl.clock import SimClock
 from sitl.flight import OrbitFlight
 from sitl.geodetic import GeodeticOrigin
-from sitl.gimbal import Gimbal, RoiPointing
+from sitl.gimbal import Gimbal, RoiPointing, default_mount
 from sitl.pose_from import MavlinkPoseSource
 from sitl.run import Run, RunConfig
 from sitl.sensor_process import EmulatedPose
@@ -41,11 +41,12 @@ def free_port(kind=socket.SOCK_STREAM) -> int:
 
 
 def emulated(flavour="ardupilot", **cfg):
+    """The vehicle with the mount of its flavour (ArduPilot: the servo mount) and its truth."""
     cfg.setdefault("tcp_port", 0)
     clock = SimClock(speedup=8.0)
-    gimbal = Gimbal(RoiPointing(ROI))
+    gimbal = Gimbal(RoiPointing(ROI), mount=default_mount(flavour))
     v = Vehicle(VehicleConfig(flavour=flavour, **cfg), ORBIT, clock=clock, gimbal=gimbal)
-    return v, EmulatedPose(ORBIT, Gimbal(RoiPointing(ROI)), clock)
+    return v, EmulatedPose(ORBIT, Gimbal(RoiPointing(ROI), mount=default_mount(flavour)), clock)
 
 
 def check_against_truth(src: MavlinkPoseSource, truth: EmulatedPose, span_s: float = 3.0) -> int:
