@@ -3,6 +3,11 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+# Real ArduPilot SITL for the tests against it (tests/integration/ardupilot.py; README "Against ArduPilot
+# SITL"): ../shared/ardupilot beside the repository when it is there, or your own build (a folder with
+# bin/arducopter and params/, or an ArduPilot checkout after ./waf copter plane).
+ARDUPILOT_SITL_DIR ?= $(if $(wildcard ../shared/ardupilot/bin/arducopter),$(abspath ../shared/ardupilot))
+export ARDUPILOT_SITL_DIR
 
 .PHONY: demo test test-long lint bench install clean
 
@@ -17,7 +22,10 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m sitl.demo
 
+# The operator view's browser tests drive Debian's headless Chromium (chromium-driver for Selenium).
 test: $(STAMP)
+	command -v chromium >/dev/null && command -v chromedriver >/dev/null || \
+		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver)
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q -m "not long"
 

@@ -39,10 +39,16 @@ cadence, up to 3.5 s more); 28 ms after the last detection. With every_samples =
 with a decision lag of 16 samples.) At x5 the message-time part shrinks 5x, but the ground link fell
 behind on later U-turns (waited up to ~26 message s; measured with that earlier profile).
 
+The operator view (``[web]``, groundlink.web) is on and open in a headless Chromium (bench.browser) for
+the whole run (``--no-page``: not): for every alert, of any rule, the time from its commit in the record
+(``written_wall_s``, just before it is sent) to its row in the page (the page's ``Date.now()`` when it
+inserted it; one machine, one clock): ``page_p50_ms``, ``page_p99_ms``. Measured (2026-12-24, x1, 12 cars
+x 2 U-turns, beside other benches): 41 alerts, p50 11.2 ms, p99 51.2 ms, max 56.7 ms.
+
 Each alert is matched to the U-turn of its vehicle (its fused track paired with the truth,
 sitl.demo_score) whose t* is nearest the alert's own message time; alerts matching none (further
 than 15 s) are counted as unmatched. Last line: one JSON object with ``p50_ms``, ``p99_ms``,
-``alerts`` (matched alerts), and more.
+``alerts`` (matched alerts), ``page_p50_ms``, ``page_p99_ms``, and more.
 """
 
 from __future__ import annotations
@@ -198,8 +204,20 @@ def match_alerts(alerts: list[tuple[str, float]], uturns: list[UTurn]) -> list[t
     return out
 
 
-def run_once(args: argparse.Namespace, work: Path, rep: int) -> list[dict]:
-    """One run of the chain; a row per console alert of the turn-back rule."""
+def _page_latencies(browser, db: Path) -> list[float]:
+    """Seconds from each alert's commit in the record (``written_wall_s``, just before it is sent) to its
+    row in the operator view's page (the page's own ``Date.now()`` when it inserted it; one clock)."""
+    from groundlink.record import Record
+
+    shown = browser.js("return gw.alertShownMs")
+    with Record(db, readonly=True) as rec:
+        rows = rec.alerts()
+    return [shown[str(r.alert.seq)] / 1e3 - r.written_wall_s for r in rows if str(r.alert.seq) in shown]
+
+
+def run_once(args: argparse.Namespace, work: Path, rep: int, page: list[float] | None = None) -> list[dict]:
+    """One run of the chain; a row per console alert of the turn-back rule. With ``page`` (a list), the
+    operator view is on and open in a headless browser, and each alert's record -> page time is added."""
     traffic, uturns, end_s = build_traffic(args.vehicles, args.turns)
     write_truth_csv(traffic, work / "traffic.csv")
     swarm = "latency"
@@ -214,7 +232,7 @@ def run_once(args: argparse.Namespace, work: Path, rep: int) -> list[dict]:
             arrivals.append((_utc_s(m.group(1)), m.group(2), m.group(3)))
 
     children = Children(on_line)
-    listener = None
+    listener = browser = None
     detections: list[tuple[float, float]] = []  # (traffic t, wall rx)
     mono_to_wall = time.time() - time.monotonic()
     try:
@@ -231,8 +249,17 @@ def run_once(args: argparse.Namespace, work: Path, rep: int) -> list[dict]:
                                         work / f"state{i}"))
             start(f"payload{i}", [script("groundwatch-payload"), "--config", str(cfg)], r"READY uav=\d+")
         gl = work / "groundlink.toml"
-        gl.write_text(groundlink_toml(swarm, eps[3], eps[:2], console_port, tcp_base, work / "record.db"))
-        start("groundlink", [script("groundwatch-groundlink"), "run", "--config", str(gl)], r"READY swarm=")
+        gl.write_text(groundlink_toml(swarm, eps[3], eps[:2], console_port, tcp_base, work / "record.db")
+                      + ("\n[web]\nenabled = true\nport = 0\n" if page is not None else ""))
+        glc = start("groundlink", [script("groundwatch-groundlink"), "run", "--config", str(gl)],
+                    r"READY swarm=")
+        if page is not None:  # the operator view open in a headless browser for the whole run
+            from bench.browser import Browser
+
+            url = glc.wait_line(r"READY swarm=\S+.* web=(\S+)", args.ready_timeout).group(1)
+            browser = Browser(work / "browser-profile")
+            browser.driver.get(url)
+            browser.wait_js("window.gw && gw.ready && gw.connected", 30.0, "the operator view")
         listener = Listener(swarm, [eps[0], eps[1], eps[3]])
         det_rx = listener.bus.subscribe(keys.all_detections_expr(swarm), capacity=100_000)
         record = work / "sitl"
@@ -256,7 +283,11 @@ def run_once(args: argparse.Namespace, work: Path, rep: int) -> list[dict]:
         drain_end = time.monotonic() + 3.0
         while time.monotonic() < drain_end:
             listener.pump(0.2)
+        if browser is not None:
+            page.extend(_page_latencies(browser, work / "record.db"))
     finally:
+        if browser is not None:
+            browser.close()
         children.close()
         if listener is not None:
             listener.close()
@@ -310,6 +341,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="sim clock speed-up (default 1: real time, what an operator sees)")
     ap.add_argument("--seed", type=int, default=0, help="sensor noise seed of the first run (default 0)")
     ap.add_argument("--ready-timeout", type=float, default=60.0, metavar="S", help="wall s to READY (60)")
+    ap.add_argument("--no-page", dest="page", action="store_false",
+                    help="no operator view in a browser (the alert -> page figure is left out)")
     return ap
 
 
@@ -322,11 +355,11 @@ def main(argv: list[str] | None = None) -> int:
     if not args.speedup > 0:
         print(f"bench.latency: --speedup={args.speedup}: must be > 0", file=sys.stderr)
         return 2
-    rows = []
+    rows, page = [], ([] if args.page else None)
     for rep in range(args.repeats):
         work = Path(tempfile.mkdtemp(prefix="groundwatch-latency-"))
         try:
-            rows += run_once(args, work, rep)
+            rows += run_once(args, work, rep, page)
         except ChildError as exc:
             print(f"bench.latency: a component failed: {exc}", file=sys.stderr)
             return 1
@@ -354,6 +387,12 @@ def main(argv: list[str] | None = None) -> int:
         "measured": "console arrival wall time - wall time of the first detection published at or after the "
                     "truth's evidence time t* of the turn-back rule (the rule's 30 s window excluded)",
     }
+    if page is not None:  # every alert (any rule): the record's commit -> its row in the operator view
+        summary.update(page_alerts=len(page), page_p50_ms=round(percentile_ms(page, 50), 1),
+                       page_p99_ms=round(percentile_ms(page, 99), 1),
+                       page_max_ms=round(max(page) * 1e3, 1) if page else None)
+        print(f"alert raised -> shown in the operator view (headless Chromium), {len(page)} alerts: "
+              f"p50 {summary['page_p50_ms']} ms, p99 {summary['page_p99_ms']} ms")
     print(f"{len(lat)} alerts matched of {n_turns} U-turns: p50 {summary['p50_ms']} ms, "
           f"p99 {summary['p99_ms']} ms at x{args.speedup:g}")
     summary = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in summary.items()}

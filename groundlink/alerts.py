@@ -47,6 +47,7 @@ __all__ = [
     "SEVERITY_CRITICAL",
     "SEVERITY_NAMES",
     "SEVERITY_WARNING",
+    "AckText",
     "AlertText",
     "AssembledText",
     "RaisedBehaviour",
@@ -55,9 +56,12 @@ __all__ = [
     "StatusTextAssembler",
     "StatusTextChunk",
     "StatusTextIds",
+    "ack_text",
+    "alert_statustext_id",
     "alert_text",
     "chunk_statustext",
     "make_alert",
+    "parse_ack_text",
     "parse_alert_text",
     "severity_name",
     "severity_of",
@@ -185,7 +189,8 @@ class AlertText:
 
 def parse_alert_text(text: str) -> AlertText | None:
     """The fields of a ground-link alert text (module doc), or None for any other text."""
-    m = _ALERT_TEXT_RE.fullmatch(text.strip()) if isinstance(text, str) else None
+    # " ".join(split()): a text sent in word chunks comes back with the padding of its first chunks
+    m = _ALERT_TEXT_RE.fullmatch(" ".join(text.split())) if isinstance(text, str) else None
     if m is None:
         return None
     level = m["level"].lower()
@@ -193,6 +198,34 @@ def parse_alert_text(text: str) -> AlertText | None:
     if abs(lat) > 90.0 or abs(lon) > 180.0:
         return None
     return AlertText(level, SEVERITY_BY_LEVEL[level], m["track"], m["behaviour"], lat, lon)
+
+
+_ACK_TEXT_RE = re.compile(
+    r"GW ACK trk (?P<track>[0-9.]+) (?P<behaviour>[A-Za-z0-9_.-]{1,64}) #(?P<seq>[0-9]{1,19}) "
+    r"by (?P<who>[A-Za-z0-9_.@-]{1,64})"
+)
+
+
+def ack_text(seq: int, track_id: int, behaviour: str, who: str) -> str:
+    """The line the ground link sends when an operator acknowledged alert ``seq`` (the operator view,
+    groundlink.web), e.g. ``GW ACK trk 1.3.42 weaving #7 by cmdr``: every console sees who did."""
+    return f"GW ACK trk {track_label(track_id)} {behaviour} #{int(seq)} by {who}"
+
+
+@dataclass(frozen=True)
+class AckText:
+    """What :func:`parse_ack_text` reads back."""
+
+    track: str
+    behaviour: str
+    seq: int
+    who: str
+
+
+def parse_ack_text(text: str) -> AckText | None:
+    """The fields of an acknowledgement line (:func:`ack_text`), or None for any other text."""
+    m = _ACK_TEXT_RE.fullmatch(text.strip()) if isinstance(text, str) else None
+    return None if m is None else AckText(m["track"], m["behaviour"], int(m["seq"]), m["who"])
 
 
 @dataclass(frozen=True)
@@ -214,11 +247,19 @@ class StatusTextChunk:
     chunk_seq: int
 
 
-def chunk_statustext(text: str, severity: int, msg_id: int) -> list[StatusTextChunk]:
+def chunk_statustext(
+    text: str, severity: int, msg_id: int, *, word_chunks: bool = False, always_id: bool = False
+) -> list[StatusTextChunk]:
     """The STATUSTEXT messages carrying ``text`` (module doc, MAVLink 2 chunking).
 
     ``text``: 1 to 500 printable ASCII characters; ``severity`` 0..7; ``msg_id`` 1..65535, used only
-    when the text needs more than one chunk (a single chunk has id 0). Returns (n,) chunks in order.
+    when the text needs more than one chunk (a single chunk has id 0) or with ``always_id`` (a single
+    chunk with a non-zero id is a complete text to every receiver: the id then names the text, so a
+    receiver that hears it over two links can tell one text from two). ``word_chunks``: every chunk
+    but the last ends at a word and is padded with spaces to 50 characters, so that no word (a track
+    label, a position) is cut between two chunks: a receiver that does not reassemble (ArduPilot's
+    dataflash log, Mission Planner) shows whole facts in each, the first words in the first. A word
+    longer than a chunk is cut. Returns (n,) chunks in order.
     """
     if not isinstance(text, str) or not 1 <= len(text) <= MAX_TEXT_CHARS:
         shown = f"{len(text)} characters" if isinstance(text, str) else repr(text)
@@ -228,14 +269,40 @@ def chunk_statustext(text: str, severity: int, msg_id: int) -> list[StatusTextCh
         raise ValueError(f"text: character {bad!r} at {text.index(bad)} is not printable ASCII")
     if isinstance(severity, bool) or not isinstance(severity, int) or not 0 <= severity <= 7:
         raise ValueError(f"severity={severity!r}: must be a MAV_SEVERITY 0..7")
-    if len(text) <= CHUNK_LEN:
+    if len(text) <= CHUNK_LEN and not always_id:
         return [StatusTextChunk(severity, text, 0, 0)]
     if isinstance(msg_id, bool) or not isinstance(msg_id, int) or not 1 <= msg_id <= MAX_STATUSTEXT_ID:
         raise ValueError(f"msg_id={msg_id!r}: a chunked STATUSTEXT needs an id in 1..{MAX_STATUSTEXT_ID}")
-    parts = [text[i : i + CHUNK_LEN] for i in range(0, len(text), CHUNK_LEN)]
+    if len(text) < CHUNK_LEN:
+        return [StatusTextChunk(severity, text, msg_id, 0)]
+    if word_chunks:
+        parts = _word_parts(text)
+    else:
+        parts = [text[i : i + CHUNK_LEN] for i in range(0, len(text), CHUNK_LEN)]
     if len(parts[-1]) == CHUNK_LEN:
         parts.append("")  # a full last chunk would not say it is the last
     return [StatusTextChunk(severity, p, msg_id, seq) for seq, p in enumerate(parts)]
+
+
+def _word_parts(text: str) -> list[str]:
+    """``text`` cut at words into pieces of at most 50 characters, every one but the last padded to 50."""
+    parts, rest = [], text
+    while len(rest) > CHUNK_LEN:
+        cut = rest.rfind(" ", 0, CHUNK_LEN + 1)
+        if cut <= 0:  # one word longer than a chunk
+            head, rest = rest[:CHUNK_LEN], rest[CHUNK_LEN:]
+        else:
+            head, rest = rest[:cut], rest[cut + 1 :]
+        parts.append(head.ljust(CHUNK_LEN))
+    parts.append(rest)
+    return parts
+
+
+def alert_statustext_id(alert_seq: int) -> int:
+    """The STATUSTEXT id of the alert numbered ``alert_seq`` (>= 0): 1..65535, the same on every link."""
+    if isinstance(alert_seq, bool) or not isinstance(alert_seq, int) or alert_seq < 0:
+        raise ValueError(f"alert_seq={alert_seq!r}: must be an integer >= 0")
+    return alert_seq % MAX_STATUSTEXT_ID + 1
 
 
 class StatusTextIds:
@@ -280,7 +347,9 @@ class StatusTextAssembler:
 
     Feed every received STATUSTEXT to :meth:`add` with the receiver's clock ``now_s`` (wall or
     monotonic seconds: the time-out is about the link, not the message clock) and call
-    :meth:`expire` now and then; both return the texts they completed.
+    :meth:`expire` now and then; both return the texts they completed. A chunk heard again (the same
+    sender, id, sequence number and text, within the time-out: one text over two paths, as ArduPilot
+    routes it) is taken once.
     """
 
     def __init__(self, timeout_s: float = 1.0):
@@ -288,6 +357,8 @@ class StatusTextAssembler:
             raise ValueError(f"timeout_s={timeout_s!r}: must be a finite time > 0 s")
         self.timeout_s = float(timeout_s)
         self._pending: dict[tuple[int, int, int], _Pending] = {}
+        # texts completed in the last time-out: a copy of one of their chunks is not a new text
+        self._done: dict[tuple[int, int, int], tuple[float, dict[int, str]]] = {}
 
     def add(
         self, src_system: int, src_component: int, severity: int, text: str, id: int, chunk_seq: int,
@@ -301,6 +372,12 @@ class StatusTextAssembler:
             return out
         key = (src_system, src_component, id)
         pend = self._pending.get(key)
+        if pend is not None and pend.parts.get(chunk_seq) == text:
+            return out  # the same chunk again (one text heard over two paths): nothing new
+        done = self._done.get(key)
+        late = done is not None and now_s - done[0] < self.timeout_s and done[1].get(chunk_seq) == text
+        if pend is None and late:
+            return out  # a late copy of a chunk of the text just completed
         if pend is not None and chunk_seq in pend.parts:  # a new text reusing the id: flush the old
             out.append(self._assemble(key, self._pending.pop(key), complete=False))
             pend = None
@@ -311,11 +388,15 @@ class StatusTextAssembler:
             pend.last_seq = chunk_seq if pend.last_seq is None else min(pend.last_seq, chunk_seq)
         if pend.last_seq is not None and all(s in pend.parts for s in range(pend.last_seq + 1)):
             out.append(self._assemble(key, self._pending.pop(key), complete=True))
+            self._done[key] = (now_s, pend.parts)
         return out
 
     def expire(self, now_s: float) -> list[AssembledText]:
         """Texts whose first chunk is ``timeout_s`` old or older, emitted incomplete."""
         out = []
+        for key, (t_done, _) in list(self._done.items()):
+            if now_s - t_done >= self.timeout_s:
+                del self._done[key]
         for key, pend in list(self._pending.items()):
             if now_s - pend.first_s >= self.timeout_s:
                 out.append(self._assemble(key, self._pending.pop(key), complete=False))

@@ -162,6 +162,7 @@ class GroundLinkApp:
         self.bus: Bus | None = None
         self.mavlink: MavlinkOut | None = None
         self.alerter: Alerter | None = None
+        self.web = None  # the operator view (groundlink.web.view.WebView) with [web] enabled
         self._stop = threading.Event()
         self._logged: dict[str, float] = {}
         self._backlog_dropped = 0  # the backlog drops already told (_watch_backlog)
@@ -209,6 +210,10 @@ class GroundLinkApp:
             if cfg.alerts.zenoh:
                 senders.append(ZenohAlerts(self.bus, self.swarm))
         self.alerter = Alerter(self.record, senders, RepeatFilter(cfg.alerts.repeat_interval_s))
+        if cfg.web.enabled or cfg.foxglove.enabled:
+            from groundlink.web.view import start_view  # aiohttp, foxglove only when a view is on
+
+            self.web = start_view(cfg, self.mavlink, self.log)
         pending = self.alerter.resend_pending()
         self.counters.resent = len(pending)
         if pending:
@@ -217,15 +222,20 @@ class GroundLinkApp:
         z = cfg.zenoh
         self.log.info(
             "READY swarm=%s record=%s next_seq=%d runs=%d zid=%s zenoh=%s listen=%s connect=%s "
-            "gcs=%s uavs=%s",
+            "gcs=%s uavs=%s web=%s foxglove=%s",
             self.swarm, cfg.record.path, self.record.next_seq(), len(self.record.runs()),
             self.bus.zid() if self.bus is not None else "-", z.mode, list(z.listen), list(z.connect),
             list(cfg.mavlink.gcs_urls), [u.sysid for u in cfg.mavlink.uavs],
+            (self.web.server.url or "-") if self.web is not None else "-",
+            self.web.foxglove.url if self.web is not None and self.web.foxglove is not None else "-",
         )
         self.notifier.ready(f"swarm {self.swarm}: listening for fused tracks")
 
     def shutdown(self) -> None:
         self.notifier.stopping()
+        if self.web is not None:
+            self.web.stop()
+            self.web = None
         for name, closer in (("bus", self.bus), ("mavlink", self.mavlink)):
             if closer is None:
                 continue
@@ -249,6 +259,8 @@ class GroundLinkApp:
         while not self._stop.is_set():
             self.bus.wait(LOOP_WAIT_S)
             self.step()
+            if self.web is not None:
+                self.web.service(self.record)  # acknowledgements asked in the page, UAV poses
             if self.record is not None:
                 self.record.sync_security()  # security reports into the record (payload.security_events)
             self._pace.tick(self.status_line)
@@ -380,6 +392,8 @@ class GroundLinkApp:
                 tr.live = live
                 kept.append(j)
                 tr.add_decided(decided)
+                if self.web is not None and len(decided):
+                    self.web.on_decided(tid, decided.t_s, decided.modes)
                 for a in alerts:
                     self._raise(tid, a, tr.seen_by)
                 tr.since_modes += 1
@@ -392,6 +406,8 @@ class GroundLinkApp:
                 self.record.add_fused_batch(t, batch.track_id[idx].tolist(), st[:, [0, 3]], st[:, [1, 4]])
             except Exception as exc:  # noqa: BLE001 -- the history is not worth stopping the alerts for
                 self._error("record_history", exc)
+        if kept and self.web is not None:
+            self.web.on_tracks(t, batch.track_id[np.array(kept)], batch.state[np.array(kept)][:, [0, 3]])
         self.close_stale()
 
     def _clock_went_back(self, batch: wire.TrackBatch) -> bool:
@@ -447,6 +463,8 @@ class GroundLinkApp:
                 except Exception as exc:  # noqa: BLE001
                     self._error("record_close", exc)
             self.counters.tracks_closed += 1
+        if self.web is not None:
+            self.web.on_closed(stale)
         if stale and self.alerter is not None:
             self.alerter.repeat.prune(self.t_latest_s)
         return stale
@@ -487,6 +505,8 @@ class GroundLinkApp:
             return
         self.counters.alerts += 1
         self.log.warning("ALERT seq=%d %s (t_s=%.1f)", alert.seq, alert.text, alert.t_s)
+        if self.web is not None:
+            self.web.on_alert(alert, raised.evidence)
         uav = seen_by
         if (self.config.mavlink.roi and LEVEL_RANK[alert.level] >= self._roi_rank and uav in self._uav_sysids
                 and self.mavlink is not None):
@@ -592,10 +612,7 @@ def main(argv: list[str] | None = None) -> int:
     app = GroundLinkApp(config, logger=log)
     app.road_map = road_map
     if road_map is not None:
-        x0, y0, x1, y1 = road_map.lanes.bounds
-        log.info("map %s: %d lanes over ENU x %.0f..%.0f m, y %.0f..%.0f m (%s)", road_map.path,
-                 len(road_map.lanes), x0, x1, y0, y1,
-                 "its projection" if road_map.placement.geo else "placed by map.offset_enu_m")
+        log.info("%s", road_map.describe())
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, app.request_stop)
     log.info("groundwatch-groundlink starting: swarm %s, config %s", config.swarm.name,

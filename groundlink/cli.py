@@ -7,6 +7,7 @@ Subcommands:
   (``--input TRACKS.csv --output MODES.csv --alerts ALERTS.jsonl``).
 - ``console --mavlink URL [--plain] ...`` the alert console (groundlink.console).
 - ``report DB --out DIR`` the record's PNGs (groundlink.report).
+- ``export DB --mcap OUT.mcap`` the record as MCAP for Foxglove (groundlink.adapters.mcap_export).
 
 ``run`` and ``classify`` import their module only when used; if it is missing the command says so and
 exits 2. Exit codes: 0 success, 1 failure at run time, 2 bad usage or input.
@@ -45,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(prog="groundwatch-groundlink",
                                 description="groundwatch ground station: ground link, console, report")
-    sub = p.add_subparsers(dest="command", required=True, metavar="{run,classify,console,report}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="{run,classify,console,report,export}")
     for name, what in (("run", "the ground link process (groundlink.app)"),
                        ("classify", "the offline recognition chain on a tracks CSV (groundlink.classify)")):
         sp = sub.add_parser(name, help=what, add_help=False)
@@ -54,6 +55,10 @@ def build_parser() -> argparse.ArgumentParser:
                                         description=console.__doc__.split("\n")[0]))
     report.build_parser(sub.add_parser("report", help="PNGs of a record for the commander",
                                        description=report.__doc__.split("\n")[0]))
+    from groundlink.adapters import mcap_export
+
+    mcap_export.build_parser(sub.add_parser("export", help="the record as MCAP for Foxglove",
+                                            description=mcap_export.__doc__.split("\n")[0]))
     return p
 
 
@@ -66,6 +71,10 @@ def main(argv: list[str] | None = None) -> int:
         from groundlink import console
 
         return console.main(parsed=args)
+    if args.command == "export":
+        from groundlink.adapters import mcap_export
+
+        return mcap_export.main(parsed=args)
     from groundlink import report
 
     return report.main(parsed=args)

@@ -13,6 +13,8 @@ Sections and what reads them::
     [record]       path, decimate_s                         groundlink.record.Record
     [process]      status_interval_s, log_level
     [map]          file, offset_enu_m                       the road map, optional (payload.config.MapSection)
+    [web]          enabled, bind, port, tls_*, users, ...   the operator view (groundlink.web.config)
+    [foxglove]     enabled, bind, port, tls_*               the live view for Foxglove (groundlink.web.config)
 
 Every field has a default except ``record.path`` and at least one MAVLink destination (``mavlink.gcs_urls``
 or ``mavlink.uavs``). Unknown sections and fields are refused. A refusal is a
@@ -33,6 +35,7 @@ from groundlink.adapters.mavlink_out import MavlinkOutConfig, UavEndpoint
 from groundlink.behaviours import load_library
 from groundlink.chain import LiveConfig
 from groundlink.profile import load_profile
+from groundlink.web.config import FoxgloveSection, WebSection
 from payload.adapters.mavlink_signing import SigningSettings
 from payload.config import (
     ConfigError,
@@ -311,6 +314,8 @@ class Config:
     tracks: TracksSection = field(default_factory=TracksSection)
     process: ProcessSection = field(default_factory=ProcessSection)
     map: MapSection = field(default_factory=MapSection)
+    web: WebSection = field(default_factory=WebSection)
+    foxglove: FoxgloveSection = field(default_factory=FoxgloveSection)
 
 
 _SECTIONS: dict[str, type] = {
@@ -324,6 +329,8 @@ _SECTIONS: dict[str, type] = {
     "record": RecordSection,
     "process": ProcessSection,
     "map": MapSection,
+    "web": WebSection,
+    "foxglove": FoxgloveSection,
 }
 
 

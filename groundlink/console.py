@@ -51,7 +51,13 @@ import groundlink._mavlink2  # noqa: F401  -- MAVLink 2 before pymavlink
 # isort: split
 from groundlink._mavlink2 import mavlink
 from groundlink.adapters.mavlink_links import Endpoint
-from groundlink.alerts import AssembledText, StatusTextAssembler, parse_alert_text, severity_name
+from groundlink.alerts import (
+    AssembledText,
+    StatusTextAssembler,
+    parse_ack_text,
+    parse_alert_text,
+    severity_name,
+)
 from payload.adapters.mavlink_signing import SigningSettings
 from payload.security_events import TEXT_PREFIX as SECURITY_PREFIX
 from payload.security_events import SecurityEvent, SecurityReporter
@@ -62,6 +68,7 @@ DEFAULT_URL = "udpin:127.0.0.1:14550"
 GCS_SYSID = 255
 GCS_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190
 GROUNDLINK_SYSID = 250
+DUPLICATE_WINDOW_S = 60.0  # a text heard again within this (wall s), same sender and id: the same one
 
 
 @dataclass(frozen=True)
@@ -82,10 +89,16 @@ class ConsoleAlert:
     lat_deg: float | None = None
     lon_deg: float | None = None
     acked_wall_s: float | None = None
+    acked_by: str | None = None  # who, when the acknowledgement came from the ground link (GW ACK)
 
     @property
     def is_alert(self) -> bool:
         return self.level is not None
+
+    @property
+    def is_ack(self) -> bool:
+        """An acknowledgement from the operator view (``GW ACK ...``, groundlink.alerts.ack_text)."""
+        return self.level is None and parse_ack_text(self.text) is not None
 
     @property
     def is_security(self) -> bool:
@@ -125,17 +138,38 @@ class ConsoleState:
         self._lock = threading.Lock()
         self._rows: list[ConsoleAlert] = []
         self._heard: dict[tuple[int, int], HeardRow] = {}
+        self._by_id: dict[tuple[int, int, int, str], int] = {}  # (sender, id, text) -> row, for duplicates
+        self.duplicates = 0
         self._cond = threading.Condition(self._lock)
 
     def add_text(self, t: AssembledText, wall_s: float) -> ConsoleAlert:
+        """One received text as a new row, or, when it repeats a text of the same sender and non-zero
+        STATUSTEXT id heard within :data:`DUPLICATE_WINDOW_S` (the same alert heard directly and routed
+        by an autopilot: ArduPilot forwards it out of every port), the first row again (counted in
+        ``duplicates``, no new row)."""
         parsed = parse_alert_text(t.text)
+        ack = parse_ack_text(t.text)
+        key = (t.src_system, t.src_component, t.id, " ".join(t.text.split()))
         with self._lock:
-            row = ConsoleAlert(len(self._rows), wall_s, t.src_system, t.src_component, t.severity, t.text,
+            if t.id != 0 and t.complete:
+                seen = self._by_id.get(key)
+                if seen is not None and wall_s - self._rows[seen].wall_s <= DUPLICATE_WINDOW_S:
+                    self.duplicates += 1
+                    return self._rows[seen]
+            if ack is not None:  # acknowledged in the operator view (groundlink.web): its alert rows too
+                for i, r in enumerate(self._rows):
+                    if r.is_alert and r.acked_wall_s is None and (r.track, r.behaviour) == (ack.track,
+                                                                                            ack.behaviour):
+                        self._rows[i] = replace(r, acked_wall_s=wall_s, acked_by=ack.who)
+            text = key[3] if parsed is not None else t.text  # an alert without its word chunks' padding
+            row = ConsoleAlert(len(self._rows), wall_s, t.src_system, t.src_component, t.severity, text,
                                t.complete)
             if parsed is not None:
                 row = replace(row, level=parsed.level, track=parsed.track, behaviour=parsed.behaviour,
                               lat_deg=parsed.lat_deg, lon_deg=parsed.lon_deg)
             self._rows.append(row)
+            if t.id != 0 and t.complete:
+                self._by_id[key] = row.index
             self._cond.notify_all()
             return row
 
@@ -272,7 +306,7 @@ def format_plain(row: ConsoleAlert) -> str:
         return (f"{head} level={row.level} track={row.track} behaviour={row.behaviour} "
                 f"pos={row.lat_deg:.5f},{row.lon_deg:.5f} {src}")
     text = row.text.replace("\\", "\\\\").replace('"', '\\"')
-    level = "security" if row.is_security else "-"
+    level = "security" if row.is_security else "ack" if row.is_ack else "-"
     return f'{head} level={level} text="{text}" {src}' + ("" if row.complete else " incomplete")
 
 
@@ -288,7 +322,7 @@ def run_plain(listener: MavlinkListener, all_statustext: bool, exit_after: int |
             rows = listener.state.wait_rows(seen, 0.2)
             seen += len(rows)
             for row in rows:
-                if row.is_alert or row.is_security or all_statustext:
+                if row.is_alert or row.is_security or row.is_ack or all_statustext:
                     out.write(format_plain(row) + "\n")
                     out.flush()
                     printed += row.is_alert

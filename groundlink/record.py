@@ -39,6 +39,18 @@ integer with the same bits; times ``t_s`` are the message clock, ``*_wall_s`` Un
     security_events(run_id, kind, source, first_wall_s, text, detail, severity, count, updated_wall_s)
                                                        PRIMARY KEY (run_id, kind, source)
 
+    alert_acks(seq PRIMARY KEY -> alerts.seq, run_id, who, via, peer, wall_s)
+    uav_poses(uav_id, t_s, wall_s, lat_deg, lon_deg, alt_m, x_m, y_m, z_m, heading_deg, gimbal JSON)
+                                                       PRIMARY KEY (uav_id, t_s, wall_s)
+
+``alert_acks`` (issue 16): who acknowledged an alert, when (wall), through what (``via``: ``web``
+with a login, ``web-nologin`` on the loopback without one) and from where (``peer``); one per alert,
+the first. ``uav_poses`` (issue 16): each UAV's position as its autopilot reported it to the ground link
+(GLOBAL_POSITION_INT) and its gimbal's attitude (GIMBAL_DEVICE_ATTITUDE_STATUS ``{"q": [w,x,y,z],
+"flags": N}``), at most one a second per UAV; ``t_s`` is the ground link's message clock when heard (its
+newest fused batch's time), for one timeline with the tracks. Both tables came after version 1 like
+``security_events``.
+
 ``security_events`` (payload.security_events, issue 7): one row per (kind, source) a run refused
 (forged, replayed or impersonating traffic), written when it is first told to the operator, its
 ``count`` of refusals brought up to date by :meth:`Record.write_security`. The table came after
@@ -71,6 +83,7 @@ from payload.wire.alert import Alert
 
 __all__ = [
     "SCHEMA_VERSION",
+    "AckRow",
     "AlertRow",
     "BehaviourRow",
     "Record",
@@ -112,6 +125,13 @@ CREATE TABLE IF NOT EXISTS security_events (
     run_id INTEGER NOT NULL, kind TEXT NOT NULL, source TEXT NOT NULL, first_wall_s REAL NOT NULL,
     text TEXT NOT NULL, detail TEXT NOT NULL, severity INTEGER NOT NULL, count INTEGER NOT NULL,
     updated_wall_s REAL NOT NULL, PRIMARY KEY (run_id, kind, source));
+CREATE TABLE IF NOT EXISTS alert_acks (
+    seq INTEGER PRIMARY KEY REFERENCES alerts (seq), run_id INTEGER NOT NULL, who TEXT NOT NULL,
+    via TEXT NOT NULL, peer TEXT NOT NULL, wall_s REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS uav_poses (
+    uav_id INTEGER NOT NULL, t_s REAL NOT NULL, wall_s REAL NOT NULL, lat_deg REAL NOT NULL,
+    lon_deg REAL NOT NULL, alt_m REAL NOT NULL, x_m REAL NOT NULL, y_m REAL NOT NULL, z_m REAL NOT NULL,
+    heading_deg REAL, gimbal TEXT, PRIMARY KEY (uav_id, t_s, wall_s)) WITHOUT ROWID;
 """
 
 
@@ -195,6 +215,17 @@ class BehaviourRow:
     lon_deg: float
     evidence: dict
     alerted: bool
+
+
+@dataclass(frozen=True)
+class AckRow:
+    """An alert's acknowledgement: ``seq``, ``who``, ``via``, ``peer``, ``wall_s`` (module doc)."""
+
+    seq: int
+    who: str
+    via: str
+    peer: str
+    wall_s: float
 
 
 @dataclass(frozen=True)
@@ -679,6 +710,58 @@ class Record:
         cols = ("run_id", "kind", "source", "first_wall_s", "text", "detail", "severity", "count")
         cur = self._db.execute(f"SELECT {', '.join(cols)} FROM security_events ORDER BY first_wall_s, rowid")
         return [dict(zip(cols, r, strict=True)) for r in cur]
+
+    # --- acknowledgements and UAV poses (issue 16; tables older records lack read as empty) -----------
+    def _has_table(self, name: str) -> bool:
+        return self._db.execute("SELECT 1 FROM sqlite_master WHERE type='table' AND name=?",
+                                (name,)).fetchone() is not None
+
+    def acknowledge(self, seq: int, who: str, via: str, peer: str = "") -> AckRow:
+        """Record that ``who`` acknowledged alert ``seq`` (durably: an operator's decision). KeyError
+        for an alert not in the record; returns the existing row, unchanged, when it was acknowledged
+        already (the first acknowledgement stands)."""
+        if not isinstance(who, str) or not who.strip():
+            raise ValueError(f"who={who!r}: an acknowledgement must be attributed")
+        with self._transaction(durable=True) as db:
+            if db.execute("SELECT 1 FROM alerts WHERE seq=?", (int(seq),)).fetchone() is None:
+                raise KeyError(f"seq={seq!r}: no such alert in {self.path}")
+            db.execute("INSERT OR IGNORE INTO alert_acks (seq, run_id, who, via, peer, wall_s) "
+                       "VALUES (?,?,?,?,?,?)", (int(seq), self.run_id, who, via, peer, time.time()))
+        return self.acks(int(seq))[int(seq)]
+
+    def acks(self, seq: int | None = None) -> dict[int, AckRow]:
+        """Acknowledgements by alert ``seq`` (of one alert)."""
+        if not self._has_table("alert_acks"):
+            return {}
+        q, args = "SELECT seq, who, via, peer, wall_s FROM alert_acks", ()
+        if seq is not None:
+            q, args = q + " WHERE seq=?", (int(seq),)
+        rows = self._db.execute(q, args)
+        return {int(r[0]): AckRow(int(r[0]), r[1], r[2], r[3], float(r[4])) for r in rows}
+
+    def add_uav_pose(self, uav_id: int, t_s: float, lat_deg: float, lon_deg: float, alt_m: float,
+                     xyz_m: Sequence[float], heading_deg: float | None = None,
+                     gimbal: Mapping[str, object] | None = None) -> None:
+        """One UAV pose (module doc), committed with ``synchronous=NORMAL`` like the track history."""
+        x, y, z = (float(v) for v in xyz_m)
+        with self._transaction(durable=False) as db:
+            db.execute("INSERT OR IGNORE INTO uav_poses VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+                       (int(uav_id), float(t_s), time.time(), float(lat_deg), float(lon_deg), float(alt_m),
+                        x, y, z, heading_deg, None if gimbal is None else _dumps(dict(gimbal))))
+
+    def uav_poses(self) -> list[dict[str, object]]:
+        """Every UAV pose, in time order: uav_id, t_s, wall_s, lat_deg, lon_deg, alt_m, x_m, y_m, z_m,
+        heading_deg, gimbal (dict or None)."""
+        if not self._has_table("uav_poses"):
+            return []
+        cols = ("uav_id", "t_s", "wall_s", "lat_deg", "lon_deg", "alt_m", "x_m", "y_m", "z_m", "heading_deg",
+                "gimbal")
+        out = []
+        for r in self._db.execute(f"SELECT {', '.join(cols)} FROM uav_poses ORDER BY t_s, wall_s, uav_id"):
+            d = dict(zip(cols, r, strict=True))
+            d["gimbal"] = json.loads(d["gimbal"]) if d["gimbal"] else None
+            out.append(d)
+        return out
 
     def last_alerts(self) -> list[tuple[int, str, str, float]]:
         """(track_id, behaviour, level, t_s) of the latest alert of each (track, behaviour), for

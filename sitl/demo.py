@@ -14,6 +14,10 @@ multicast scouting off everywhere):
    kept on it, and one weaving vehicle injected through TraCI (``weaving0``); its truth, the lane
    changes and the weave's interval are written beside the record when the emulator stops.
 
+The ground link serves the operator view (``[web]`` on 127.0.0.1, groundlink.web, with the town's road
+network as ``[map]``): its URL is printed (``demo: operator view: URL``); with ``--keep-running`` the
+ground link and the page stay up after the summary until Ctrl-C (exit 0 then).
+
 Each waits for its ``READY`` line (bounded: ``--ready-timeout``). While the run lasts, the console's
 alert lines are printed as they arrive, prefixed ``ALERT``; this process also listens on Zenoh to the
 fused tracks and the structured alerts. When the emulator ends (``--duration`` sim s at
@@ -80,6 +84,21 @@ def weaving_vehicles(record: Path) -> dict[str, tuple[float, float] | None]:
     return out
 
 
+def operator_view_toml(work: Path, port: int = 0) -> str:
+    """``[web]`` (the operator view on 127.0.0.1, no login: the loopback default) and ``[map]``: the town's
+    network as the emulator builds it (the same netgenerate grid) placed as it places it (its centre on
+    the orbit centre), so the page draws the roads the traffic drives on."""
+    from payload.adapters.road_map import read_network
+    from sitl.traffic.sumo_net import NetworkSpec, make_network
+
+    net = make_network(NetworkSpec(kind="grid", size=TOWN_SIZE, block_m=TOWN_BLOCK_M, seed=0), work / "map")
+    x0, y0, x1, y1 = read_network(net).getBoundary()
+    off = (ORBIT_CENTRE_XY_M[0] - (x0 + x1) / 2, ORBIT_CENTRE_XY_M[1] - (y0 + y1) / 2)
+    return (f'\n[map]\nfile = "{net}"\noffset_enu_m = [{off[0]:.4f}, {off[1]:.4f}]\n'
+            f"\n[web]\nenabled = true\nbind = \"127.0.0.1\"\nport = {int(port)}\n"
+            "sensor_fov_deg = [360.0, 180.0]\nsensor_max_range_m = 5000.0\n")  # the emulator's radar
+
+
 def payload_toml(uav: int, swarm: str, udp_port: int, listen: str, connect: list[str], state: Path,
                  status_interval_s: float = 5.0) -> str:
     # sped-up runs multiply wall-clock jitter: the same slack as tests/integration/procs.SPEEDUP_SLACK
@@ -101,6 +120,8 @@ peer_timeout_s = 4.0
 [pose]
 max_gap_s = 1.5
 max_wait_s = 2.0
+[gimbal]
+attitude = "body"
 [process]
 status_interval_s = {status_interval_s}
 state_directory = "{state}"
@@ -176,6 +197,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="wall seconds each process has to print READY (default 60)")
     ap.add_argument("--keep", metavar="DIR",
                     help="keep configs, record and logs in DIR (default: a temp dir, removed)")
+    ap.add_argument("--keep-running", action="store_true",
+                    help="after the summary, keep the ground link and its operator view up until Ctrl-C")
+    ap.add_argument("--web-port", type=int, default=0, metavar="PORT",
+                    help="the operator view's port on 127.0.0.1 (default 0: a free one, printed)")
 
     return ap
 
@@ -202,6 +227,8 @@ class Demo:
         self._lock = threading.Lock()
         self.children = Children(self._on_line)
         self.failures: list[str] = []
+        self.ready_match: re.Match | None = None
+        self.web_url = "-"
 
     def _on_line(self, name: str, line: str, wall_s: float) -> None:
         if name == "console":
@@ -218,6 +245,7 @@ class Demo:
         _say(f"starting {name} (pid {c.pid}) ...")
         m = c.wait_line(ready, self.args.ready_timeout, abort=self.stop)
         _say(f"{name} ready: {m.group(0)[:110]}")
+        self.ready_match = m
         return c
 
     def run(self) -> int:
@@ -241,9 +269,12 @@ class Demo:
                             r"READY uav=\d+")
             gl_cfg = w / "groundlink.toml"
             db = w / "record.db"
-            gl_cfg.write_text(groundlink_toml(self.swarm, eps[3], eps[:2], console_port, tcp_base, db))
-            self._start("groundlink", [script("groundwatch-groundlink"), "run", "--config", str(gl_cfg)],
-                        r"READY swarm=\S+")
+            gl_cfg.write_text(groundlink_toml(self.swarm, eps[3], eps[:2], console_port, tcp_base, db)
+                              + operator_view_toml(w, a.web_port))
+            gl = self._start("groundlink", [script("groundwatch-groundlink"), "run", "--config", str(gl_cfg)],
+                             r"READY swarm=\S+.* web=(\S+)")
+            self.web_url = self.ready_match.group(1)
+            _say(f"operator view: {self.web_url} (the live map, alerts and acknowledgements)")
             listener = Listener(self.swarm, [eps[0], eps[1], eps[3]])
             record = w / "sitl"
             sitl = self._start("sitl", [
@@ -286,6 +317,8 @@ class Demo:
                 while time.monotonic() < drain_end and not self.stop.is_set():
                     listener.pump(0.2)
             for c in reversed(self.children.children):
+                if a.keep_running and c is gl and not (self.failures or self.stop.is_set()):
+                    continue  # stays up for the operator view (module doc)
                 if c.running() or not c.stopping:
                     was_running = c.running()
                     code = c.stop()
@@ -298,6 +331,11 @@ class Demo:
                 self._summary(listener, record, db, time.monotonic() - t_wall0)
             except (OSError, ValueError, KeyError) as exc:
                 self.failures.append(f"no summary: {exc!r}")
+            if a.keep_running and not (self.failures or self.stop.is_set()):
+                _say(f"the operator view stays up at {self.web_url} (the ground link pid {gl.pid}); "
+                     "Ctrl-C to stop")
+                self.stop.wait()
+                self.interrupted = False  # the Ctrl-C that ends --keep-running is the normal end
         except ChildError as exc:
             if not self.interrupted:
                 self.failures.append(str(exc))

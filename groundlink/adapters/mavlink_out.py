@@ -57,7 +57,14 @@ import groundlink._mavlink2  # noqa: F401  -- MAVLink 2 before pymavlink
 # isort: split
 from groundlink._mavlink2 import mavlink
 from groundlink.adapters.mavlink_links import Endpoint, parse_mavlink_url
-from groundlink.alerts import MAX_TEXT_CHARS, SendResult, StatusTextIds, chunk_statustext, severity_of
+from groundlink.alerts import (
+    MAX_TEXT_CHARS,
+    SendResult,
+    StatusTextIds,
+    alert_statustext_id,
+    chunk_statustext,
+    severity_of,
+)
 from payload.adapters.mavlink_signing import SigningSettings
 from payload.security_events import SecurityEvent, SecurityReporter, process_reporter
 from payload.wire.alert import Alert
@@ -69,6 +76,8 @@ DEFAULT_SYSTEM_ID = 250
 DEFAULT_COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 GCS_SYSTEM_ID = 255
 MAX_WAIT_S = 0.05  # longest select() of the service thread
+TELEMETRY_MESSAGES = ("GLOBAL_POSITION_INT", "GIMBAL_DEVICE_ATTITUDE_STATUS")  # watch_telemetry
+TELEMETRY_REQUEST_S = 5.0  # SET_MESSAGE_INTERVAL again after this long without them (wall s)
 
 
 @dataclass(frozen=True)
@@ -188,6 +197,7 @@ class MavlinkOut:
         self._next_heartbeat = 0.0
         self.stats = {"statustext_frames": 0, "alerts": 0, "heartbeats": 0, "roi_sent": 0, "acks": 0,
                       "security_reports": 0}
+        self._telemetry = None  # (callback, interval_s, {sysid: next request s}): watch_telemetry
 
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self) -> MavlinkOut:
@@ -292,9 +302,14 @@ class MavlinkOut:
         with self._lock:
             return self._statustext_locked(text, severity)
 
-    def _statustext_locked(self, text: str, severity: int) -> SendResult:
-        """:meth:`send_statustext` with the lock already held."""
-        chunks = chunk_statustext(text, severity, self._ids.next() if len(text) > 50 else 1)
+    def _statustext_locked(self, text: str, severity: int, alert_seq: int | None = None) -> SendResult:
+        """:meth:`send_statustext` with the lock already held; an alert's text (``alert_seq``) goes in
+        word chunks with the alert's own id (:func:`alert_statustext_id`), even in one chunk."""
+        if alert_seq is None:
+            chunks = chunk_statustext(text, severity, self._ids.next() if len(text) > 50 else 1)
+        else:
+            chunks = chunk_statustext(text, severity, alert_statustext_id(alert_seq), word_chunks=True,
+                                      always_id=True)
         frames = [
             self._pack(self._mav.statustext_encode(c.severity, c.text.encode("ascii"), c.id, c.chunk_seq))
             for c in chunks
@@ -303,8 +318,12 @@ class MavlinkOut:
         return self._write_all(frames, self.endpoints())
 
     def send_alert(self, alert: Alert) -> SendResult:
-        """The alert's text as STATUSTEXT, severity by level, to the GCS links and every UAV."""
-        result = self.send_statustext(alert.text, severity_of(alert.level))
+        """The alert's text as STATUSTEXT, severity by level, to the GCS links and every UAV: STATUSTEXT
+        id the alert's own (its seq), so that a ground station hearing it both directly and routed by an
+        autopilot (ArduPilot forwards it out of every other port) shows it once; in word chunks, so that
+        level, track and behaviour are whole in the first chunk (ArduPilot logs chunk by chunk)."""
+        with self._lock:
+            result = self._statustext_locked(alert.text, severity_of(alert.level), alert.seq)
         self.stats["alerts"] += 1
         return result
 
@@ -384,6 +403,7 @@ class MavlinkOut:
                         self._on_message(ep, msg, now)
                 self._tell_security()
                 self._service_roi(now)
+                self._service_telemetry(now)
                 rd = [ep.sock for ep in self.endpoints() if ep.sock is not None and ep.state == "up"]
                 wr = [ep.sock for ep in self.endpoints() if ep.sock is not None and ep.wants_write()]
             timeout = max(0.0, min(MAX_WAIT_S, self._next_heartbeat - self._clock()))
@@ -395,8 +415,42 @@ class MavlinkOut:
                 with contextlib.suppress(OSError):
                     self._wake_r.recv(4096)
 
+    # --- UAV telemetry (the operator view, groundlink.web) -----------------------------------------------
+    def watch_telemetry(self, callback, rate_hz: float) -> None:
+        """Hand every TELEMETRY_MESSAGES message heard from a UAV's autopilot (its ``sysid``, component
+        ``compid``) to ``callback(sysid, msg)`` on the service thread; with ``rate_hz`` > 0 also ask each
+        UAV link for them at that rate (SET_MESSAGE_INTERVAL, per link: the payload's own streams are
+        not touched), again every TELEMETRY_REQUEST_S until they come."""
+        with self._lock:
+            self._telemetry = (callback, 1e6 / rate_hz if rate_hz > 0 else 0.0, {})
+
+    def _service_telemetry(self, now: float) -> None:
+        if self._telemetry is None or not self._telemetry[1]:
+            return
+        _, interval_us, next_s = self._telemetry
+        for sysid, ep in self._uav.items():
+            if not ep.up or now < next_s.get(sysid, 0.0):
+                continue
+            next_s[sysid] = now + TELEMETRY_REQUEST_S
+            compid = next(u.compid for u in self.config.uavs if u.sysid == sysid)
+            for name in TELEMETRY_MESSAGES:
+                ep.write(self._pack(self._mav.command_long_encode(
+                    sysid, compid, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                    getattr(mavlink, f"MAVLINK_MSG_ID_{name}"), interval_us, 0, 0, 0, 0, 0)))
+
     def _on_message(self, ep: Endpoint, msg, now: float) -> None:
         t = msg.get_type()
+        if self._telemetry is not None and t in TELEMETRY_MESSAGES:
+            sysid = msg.get_srcSystem()
+            uav = next((u for u in self.config.uavs if u.sysid == sysid), None)
+            # the position from the autopilot; the gimbal's status from any component of that system
+            if uav is not None and (t != "GLOBAL_POSITION_INT" or msg.get_srcComponent() == uav.compid):
+                self._telemetry[2][sysid] = now + TELEMETRY_REQUEST_S * 6  # heard: ask again less often
+                try:
+                    self._telemetry[0](sysid, msg)
+                except Exception as exc:  # noqa: BLE001 -- the view's failure must not stop the links
+                    _LOG.warning("telemetry of uav %d: %s: %s", sysid, type(exc).__name__, exc)
+            return
         if t == "HEARTBEAT":
             key = (msg.get_srcSystem(), msg.get_srcComponent())
             self._heard[key] = HeardSystem(key[0], key[1], msg.type, msg.autopilot, msg.system_status, now,

@@ -52,3 +52,4 @@ def test_tiny_run_prints_the_json_contract():
     assert last["alerts"] >= 1 and last["uturns"] == 2
     assert 0 < last["p50_ms"] <= last["p99_ms"]
     assert "latency ms" in r.stdout  # the table
+    assert last["page_alerts"] >= 1 and 0 < last["page_p50_ms"] <= last["page_p99_ms"] < 1000  # alert -> page

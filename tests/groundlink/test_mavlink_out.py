@@ -16,7 +16,13 @@ from pymavlink import mavutil
 
 from groundlink.adapters.mavlink_links import Endpoint, parse_mavlink_url
 from groundlink.adapters.mavlink_out import MavlinkOut, MavlinkOutConfig, UavEndpoint
-from groundlink.alerts import RaisedBehaviour, StatusTextAssembler, make_alert
+from groundlink.alerts import (
+    RaisedBehaviour,
+    StatusTextAssembler,
+    alert_statustext_id,
+    chunk_statustext,
+    make_alert,
+)
 from payload.tracking.ids import make_track_id
 from sitl.clock import SimClock
 from sitl.flight import OrbitFlight
@@ -101,14 +107,17 @@ def test_alert_arrives_reassembled_with_its_severity_at_gcs_and_both_vehicles(ri
         assert sorted(res.delivered) == sorted(ep.name for ep in out.endpoints()) and not res.failed
     for v in (v1, v2):
         for a, sev in ((long_alert, M.MAV_SEVERITY_CRITICAL), (short_alert, M.MAV_SEVERITY_WARNING)):
-            rec = v.statustexts.wait_for(lambda r, a=a: r.text == a.text, WAIT_S)
+            # word chunks: the text comes back with its first chunk's padding (groundlink.alerts)
+            rec = v.statustexts.wait_for(lambda r, a=a: " ".join(r.text.split()) == a.text, WAIT_S)
             assert rec is not None, (v.sysid, [r.text for r in v.statustexts.records()])
             assert rec.severity == sev and rec.complete
             assert (rec.src_system, rec.src_component) == (250, 191)
-        assert [r.chunks for r in v.statustexts.records()] == [2, 1]
-        assert v.statustexts.records()[0].id != 0 and v.statustexts.records()[1].id == 0
+        n_long = len(chunk_statustext(long_alert.text, 2, 1, word_chunks=True))  # at words: 3 here
+        assert [r.chunks for r in v.statustexts.records()] == [n_long, 1]
+        # every alert carries its own id, one chunk or two: the same on every link
+        assert [r.id for r in v.statustexts.records()] == [alert_statustext_id(1), alert_statustext_id(2)]
     assert gcs.pump(lambda g: len(g.texts) >= 2)
-    assert [(t.text, t.severity, t.complete) for t in gcs.texts] == [
+    assert [(" ".join(t.text.split()), t.severity, t.complete) for t in gcs.texts] == [
         (long_alert.text, 2, True), (short_alert.text, 4, True)]
 
 

@@ -64,9 +64,10 @@ def test_mavproxy_as_ground_station_prints_the_alert_text(tmp_path):
         try:
             assert wait_until(lambda: ep.up, WAIT_S), "MAVProxy's heartbeat never reached the ground link"
             assert out.send_alert(long_alert).delivered == (ep.name,)
-            seen = read_until(proc, lambda ln: ln == f"AP: {long_alert.text}")
+            # sent in word chunks: MAVProxy shows the first chunk's padding between the words
+            seen = read_until(proc, lambda ln: " ".join(ln.split()) == f"AP: {long_alert.text}")
             assert out.send_alert(short_alert).delivered == (ep.name,)
-            seen += read_until(proc, lambda ln: ln == f"AP: {short_alert.text}")
+            seen += read_until(proc, lambda ln: " ".join(ln.split()) == f"AP: {short_alert.text}")
         finally:
             proc.terminate()
             try:

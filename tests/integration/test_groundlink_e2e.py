@@ -200,7 +200,9 @@ def test_weaving_alerted_everywhere_ordinary_not_and_kill_9_then_restart_carries
     security = [t.text for t in heard_before_kill if t.text.startswith("GW SECURITY")]
     # the stray batch published above, told once
     assert security == ["GW SECURITY groundlink: tracks naming another UAV refused from uav2"]
-    heard_alerts = {t.text for t in heard_before_kill if not t.text.startswith("GW SECURITY")}
+    # alerts go in word chunks (groundlink.alerts): heard with the first chunk's padding
+    heard_alerts = {" ".join(t.text.split()) for t in heard_before_kill
+                    if not t.text.startswith("GW SECURITY")}
     assert heard_alerts <= recorded_texts  # nothing said is missing from the record
     assert {a.seq for a in pub.pump_alerts()} <= {r.alert.seq for r in recorded}
     assert {r.alert.track_id for r in recorded} == {W1}  # ordinary vehicles raised nothing
