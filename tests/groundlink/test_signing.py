@@ -75,7 +75,9 @@ def test_alerts_signed_per_link_reach_signing_vehicles_and_a_wrong_key_is_refuse
                 ),
                 WAIT_S,
             )
-            assert (1 + 2, 1) not in out.heard() and (2, 1) in out.heard()
+            # the vehicle with the link's key is heard (its heartbeat, 1 Hz, may come after the alert's reply)
+            assert wait_until(lambda: (2, 1) in out.heard(), WAIT_S)
+            assert (1 + 2, 1) not in out.heard()
 
 
 def _listener(key: bytes) -> MavlinkListener:
