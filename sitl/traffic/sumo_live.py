@@ -36,6 +36,7 @@ earliest slots), on routes of at least ``ACTOR_ROUTE_M`` (weaving: between multi
 
 from __future__ import annotations
 
+import bisect
 import csv
 import json
 import logging
@@ -50,7 +51,8 @@ import numpy as np
 
 from payload.adapters.road_map import Placement, placement_of, read_network
 from sitl.traffic.sumo_behaviours import BEHAVIOURS, Injected, make_behaviour
-from sitl.traffic.sumo_net import NetworkSpec, make_network
+from sitl.traffic.sumo_net import NetworkSpec, centring_offset, make_network
+from sitl.traffic.sumo_scenario import check_range
 from sitl.traffic.sumo_vtypes import ACTOR_TYPE, VTYPE_SHARES, write_vtypes
 from sitl.traffic.truth import Traffic, TrafficState, Trajectory, finite_difference
 
@@ -119,19 +121,10 @@ class SumoTrafficConfig:
     work_dir: str = ""
 
     def __post_init__(self) -> None:
-        if (
-            isinstance(self.vehicles, bool)
-            or not isinstance(self.vehicles, int)
-            or not 0 <= self.vehicles <= 5000
-        ):
-            raise ValueError(f"vehicles={self.vehicles!r}: must be an integer in [0, 5000]")
-        for name, v, lo, hi in (
-            ("step_s", self.step_s, 0.01, 1.0),
-            ("lateral_resolution_m", self.lateral_resolution_m, 0.1, 3.0),
-            ("warmup_s", self.warmup_s, 0.0, 3600.0),
-        ):
-            if not isinstance(v, int | float) or not math.isfinite(v) or not lo <= v <= hi:
-                raise ValueError(f"{name}={v!r}: must be a number in [{lo}, {hi}]")
+        check_range("vehicles", self.vehicles, 0, 5000, integer=True)
+        check_range("step_s", self.step_s, 0.01, 1.0)
+        check_range("lateral_resolution_m", self.lateral_resolution_m, 0.1, 3.0)
+        check_range("warmup_s", self.warmup_s, 0.0, 3600.0)
         if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s > 0):
             raise ValueError(f"duration_s={self.duration_s!r}: must be > 0 (or None)")
         for name, _ in self.inject:
@@ -188,6 +181,9 @@ class LiveSumoTraffic:
         self._rng = np.random.default_rng([config.seed, 0x5E30])
         self._lock = threading.RLock()
         self._history: list[_Snapshot] = []
+        self._times: list[float] = []  # the history's times, for bisection
+        self._seen: set[str] = set()  # every vehicle that has been on the network
+        self._seen_sorted: np.ndarray | None = None
         self._lengths: dict[str, float] = {}
         self._vtypes: dict[str, str] = {}
         self._routes: list[str] = []
@@ -195,7 +191,6 @@ class LiveSumoTraffic:
         self._actors: list[tuple[float, Injected, str]] = []  # (insert SUMO time, behaviour, route id)
         self._next_fill_s = 0.0
         self.stats = {"steps": 0, "inserted": 0, "insert_failed": 0, "teleports": 0}
-        self.vehicle_ids = np.zeros(0, dtype=object)
 
     # --- lifecycle ---------------------------------------------------------------------------------
     def start(self) -> LiveSumoTraffic:
@@ -207,8 +202,7 @@ class LiveSumoTraffic:
         self._net = read_network(self.net_path)
         offset = cfg.offset_enu_m
         if offset is None and not self._net.hasGeoProj():
-            x0, y0, x1, y1 = self._net.getBoundary()
-            offset = (cfg.centre_enu_m[0] - (x0 + x1) / 2, cfg.centre_enu_m[1] - (y0 + y1) / 2)
+            offset = centring_offset(self._net, cfg.centre_enu_m)
         self.placement = placement_of(self._net, cfg.origin, offset)
         vtypes = write_vtypes(self.work / "vtypes.add.xml")
         args = [
@@ -444,7 +438,10 @@ class LiveSumoTraffic:
         snap = _Snapshot(round(t - cfg.warmup_s, 6), ids, data, edges)
         with self._lock:
             self._history.append(snap)
-            self.vehicle_ids = np.array(sorted(set(self.vehicle_ids) | set(ids)), dtype=object)
+            self._times.append(snap.t_s)
+            if not self._seen.issuperset(ids):
+                self._seen.update(ids)
+                self._seen_sorted = None
 
     def advance_to(self, t_s: float) -> None:
         """Step SUMO until traffic time ``t_s`` is reached (no-op if it already has been)."""
@@ -466,12 +463,20 @@ class LiveSumoTraffic:
     def t_end_s(self) -> float:
         return self.t_now_s
 
+    @property
+    def vehicle_ids(self) -> np.ndarray:
+        """Every vehicle that has been on the network so far, sorted."""
+        with self._lock:
+            if self._seen_sorted is None:
+                self._seen_sorted = np.array(sorted(self._seen), dtype=object)
+            return self._seen_sorted
+
     def __len__(self) -> int:
-        return len(self.vehicle_ids)
+        return len(self._seen)
 
     def __contains__(self, vehicle_id: object) -> bool:
         with self._lock:
-            return vehicle_id in set(self.vehicle_ids) or vehicle_id in {
+            return vehicle_id in self._seen or vehicle_id in {
                 b.vehicle_id for b in self.behaviours
             }
 
@@ -483,10 +488,7 @@ class LiveSumoTraffic:
 
     def _bracket(self, t_s: float) -> tuple[_Snapshot, _Snapshot, float]:
         h = self._history
-        times = [s.t_s for s in h[-64:]] if h and h[-1].t_s >= t_s - 3.0 else [s.t_s for s in h]
-        base = len(h) - len(times)
-        i = int(np.searchsorted(times, t_s, side="right")) - 1 + base
-        i = min(max(i, 0), len(h) - 1)
+        i = min(max(bisect.bisect_right(self._times, t_s) - 1, 0), len(h) - 1)
         j = min(i + 1, len(h) - 1)
         dt = h[j].t_s - h[i].t_s
         w = 0.0 if dt <= 0 else min(max((t_s - h[i].t_s) / dt, 0.0), 1.0)
@@ -525,12 +527,13 @@ class LiveSumoTraffic:
         vel = np.zeros((len(t), 2))
         with self._lock:
             for k, tk in enumerate(t):
-                for snap in reversed(self._history):
-                    if snap.t_s <= tk + 1e-9 or snap is self._history[0]:
-                        hit = np.flatnonzero(snap.ids == vehicle_id)
-                        if hit.size:
-                            pos[k] = snap.data[hit[0], :2]
-                            break
+                # back from the last snapshot at or before tk (the first one when tk precedes them all)
+                i = max(bisect.bisect_right(self._times, tk + 1e-9) - 1, 0)
+                for snap in reversed(self._history[: i + 1]):
+                    hit = np.flatnonzero(snap.ids == vehicle_id)
+                    if hit.size:
+                        pos[k] = snap.data[hit[0], :2]
+                        break
         return pos, vel, np.zeros_like(vel)
 
     # --- truth ------------------------------------------------------------------------------------------
