@@ -4,13 +4,15 @@ headless Chromium (Debian's) under Selenium reads the page's DOM and JavaScript 
 
 Two ground links: one on plain HTTP without a login (the loopback default: the operator types a name
 to acknowledge), with a road map and a UAV; one over TLS with a login, for the refusals and the load
-of 1,000 tracks. A screenshot of the first is written to the test's tmp dir and to
-``docs/operator-view.png`` (the README's), for people to look at.
+of 1,000 tracks. A screenshot of the first is written to the test's tmp dir, for people to look at, and
+with ``GROUNDWATCH_README_SCREENSHOT=1`` to ``docs/operator-view.png`` (the README's): a test run does not
+change the checkout otherwise.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import ssl
 import time
 import urllib.error
@@ -208,8 +210,8 @@ def test_acknowledging_records_who_and_when_and_the_console_sees_it(live):
     png = b.driver.get_screenshot_as_png()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
     (live["tmp"] / "operator-view.png").write_bytes(png)
-    (REPO / "docs").mkdir(exist_ok=True)
-    (REPO / "docs" / "operator-view.png").write_bytes(png)
+    if os.environ.get("GROUNDWATCH_README_SCREENSHOT"):  # refresh the README's picture on purpose only
+        (REPO / "docs" / "operator-view.png").write_bytes(png)
 
 
 def test_cross_site_requests_are_refused(live):
