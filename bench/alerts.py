@@ -78,7 +78,7 @@ from pathlib import Path
 from bench.alert_records import load_run, read_console_log, write_console_log
 from bench.alert_scoring import BEHAVIOURS, RunScore, aggregate, score_run, split_of
 from bench.load import Counters, parse_status
-from sitl.demo import groundlink_toml, payload_toml
+from sitl.demo import groundlink_toml, map_toml, payload_toml
 from sitl.demo_procs import ChildError, Children, free_tcp_base, free_tcp_port, free_udp_base, script
 
 __all__ = ["DEGRADED", "NETWORK_SEEDS", "PROFILES", "RunSpec", "build_parser", "emulator_missing", "main",
@@ -157,16 +157,10 @@ def road_map_of(spec: RunSpec, work: Path) -> tuple[Path, tuple[float, float]]:
     file, and its ENU offset (the emulator's: the network's centre on the paper's orbit centre)."""
     from payload.adapters.road_map import read_network
     from sitl.traffic.scenarios import ORBIT_CENTRE_XY_M
-    from sitl.traffic.sumo_net import NetworkSpec, make_network
+    from sitl.traffic.sumo_net import NetworkSpec, centring_offset, make_network
 
     net = make_network(NetworkSpec(kind=spec.network, seed=spec.seed), work / "net")
-    x0, y0, x1, y1 = read_network(net).getBoundary()
-    return net, (ORBIT_CENTRE_XY_M[0] - (x0 + x1) / 2, ORBIT_CENTRE_XY_M[1] - (y0 + y1) / 2)
-
-
-def map_toml(net: Path, offset: tuple[float, float]) -> str:
-    """The ``[map]`` section of the payloads' and the ground link's configurations."""
-    return f'\n[map]\nfile = "{net}"\noffset_enu_m = [{offset[0]!r}, {offset[1]!r}]\n'
+    return net, centring_offset(read_network(net), ORBIT_CENTRE_XY_M)
 
 
 def sitl_args(spec: RunSpec, network: str | None = None) -> list[str]:

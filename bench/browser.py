@@ -13,6 +13,8 @@ import os
 import signal
 from pathlib import Path
 
+from sitl.demo_procs import pid_running
+
 __all__ = ["CHROMEDRIVER", "CHROMIUM", "CHROMIUM_FLAGS", "Browser", "have_browser"]
 
 CHROMIUM = "/usr/bin/chromium"
@@ -20,18 +22,6 @@ CHROMEDRIVER = "/usr/bin/chromedriver"
 CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync",
                   "--disable-dev-shm-usage", "--window-size=1500,900")
-
-
-def _pid_running(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().split(")")[-1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
 
 
 def _children(pid: int) -> list[int]:
@@ -93,7 +83,7 @@ class Browser:
         with contextlib.suppress(Exception):
             self.driver.quit()
         for pid in reversed(pids):
-            if _pid_running(pid):
+            if pid_running(pid):
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(pid, signal.SIGKILL)
 

@@ -84,18 +84,27 @@ def weaving_vehicles(record: Path) -> dict[str, tuple[float, float] | None]:
     return out
 
 
-def operator_view_toml(work: Path, port: int = 0) -> str:
-    """``[web]`` (the operator view on 127.0.0.1, no login: the loopback default) and ``[map]``: the town's
-    network as the emulator builds it (the same netgenerate grid) placed as it places it (its centre on
-    the orbit centre), so the page draws the roads the traffic drives on."""
+def town_network(work: Path) -> tuple[Path, tuple[float, float]]:
+    """The demo town's network, made here and handed to the emulator as a file (so that the page draws the
+    roads the traffic drives on), and its ENU offset (the emulator's placement: its centre on the orbit
+    centre)."""
     from payload.adapters.road_map import read_network
-    from sitl.traffic.sumo_net import NetworkSpec, make_network
+    from sitl.traffic.sumo_net import NetworkSpec, centring_offset, make_network
 
     net = make_network(NetworkSpec(kind="grid", size=TOWN_SIZE, block_m=TOWN_BLOCK_M, seed=0), work / "map")
-    x0, y0, x1, y1 = read_network(net).getBoundary()
-    off = (ORBIT_CENTRE_XY_M[0] - (x0 + x1) / 2, ORBIT_CENTRE_XY_M[1] - (y0 + y1) / 2)
-    return (f'\n[map]\nfile = "{net}"\noffset_enu_m = [{off[0]:.4f}, {off[1]:.4f}]\n'
-            f"\n[web]\nenabled = true\nbind = \"127.0.0.1\"\nport = {int(port)}\n"
+    return net, centring_offset(read_network(net), ORBIT_CENTRE_XY_M)
+
+
+def map_toml(net: Path, offset: tuple[float, float]) -> str:
+    """The ``[map]`` section of a payload's or the ground link's configuration."""
+    return f'\n[map]\nfile = "{net}"\noffset_enu_m = [{offset[0]!r}, {offset[1]!r}]\n'
+
+
+def operator_view_toml(net: Path, offset: tuple[float, float], port: int = 0) -> str:
+    """``[map]`` (``net`` placed at ``offset``) and ``[web]`` (the operator view on 127.0.0.1, no login: the
+    loopback default)."""
+    return (map_toml(net, offset)
+            + f"\n[web]\nenabled = true\nbind = \"127.0.0.1\"\nport = {int(port)}\n"
             "sensor_fov_deg = [360.0, 180.0]\nsensor_max_range_m = 5000.0\n")  # the emulator's radar
 
 
@@ -129,15 +138,22 @@ state_directory = "{state}"
 
 
 def groundlink_toml(swarm: str, listen: str, connect: list[str], console_port: int, tcp_base: int,
-                     db: Path, n_uavs: int = 2, status_interval_s: float = 5.0) -> str:
-    """The ground link's configuration for ``n_uavs`` emulated UAVs (TCP ``tcp_base + 10 i``), the
-    console on UDP ``console_port``, Zenoh on loopback with multicast scouting off."""
-    uavs = "".join(f'  {{ sysid = {i + 1}, url = "tcp:127.0.0.1:{tcp_base + 10 * i}" }},\n'
-                   for i in range(n_uavs))
+                     db: Path, n_uavs: int = 2, status_interval_s: float = 5.0, *,
+                     uav_urls: list[str] | None = None, origin: tuple[float, float, float] | None = None,
+                     roi_level: str | None = None) -> str:
+    """The ground link's configuration for ``n_uavs`` emulated UAVs (TCP ``tcp_base + 10 i``; or the
+    MAVLink ``uav_urls`` of systems 1, 2, ...), the console on UDP ``console_port``, Zenoh on loopback
+    with multicast scouting off; ``origin`` (lat, lon, alt) when not the default; ``roi_level``: ROI
+    commands from that level on (default none)."""
+    urls = uav_urls if uav_urls is not None else [f"tcp:127.0.0.1:{tcp_base + 10 * i}" for i in range(n_uavs)]
+    uavs = "".join(f'  {{ sysid = {i + 1}, url = "{u}" }},\n' for i, u in enumerate(urls))
+    origin_toml = ("" if origin is None else
+                   f"[origin]\nlat_deg = {origin[0]}\nlon_deg = {origin[1]}\nalt_m = {origin[2]}\n")
+    roi_toml = "" if roi_level is None else f'roi = true\nroi_level = "{roi_level}"\n'
     return f"""
 [swarm]
 name = "{swarm}"
-[zenoh]
+{origin_toml}[zenoh]
 mode = "peer"
 listen = ["{listen}"]
 connect = {json.dumps(connect)}
@@ -146,7 +162,7 @@ multicast_scouting = false
 gcs_urls = ["udpout:127.0.0.1:{console_port}"]
 uavs = [
 {uavs}]
-[record]
+{roi_toml}[record]
 path = "{db}"
 [process]
 status_interval_s = {status_interval_s}
@@ -269,8 +285,9 @@ class Demo:
                             r"READY uav=\d+")
             gl_cfg = w / "groundlink.toml"
             db = w / "record.db"
+            net, offset = town_network(w)
             gl_cfg.write_text(groundlink_toml(self.swarm, eps[3], eps[:2], console_port, tcp_base, db)
-                              + operator_view_toml(w, a.web_port))
+                              + operator_view_toml(net, offset, a.web_port))
             gl = self._start("groundlink", [script("groundwatch-groundlink"), "run", "--config", str(gl_cfg)],
                              r"READY swarm=\S+.* web=(\S+)")
             self.web_url = self.ready_match.group(1)
@@ -278,8 +295,7 @@ class Demo:
             listener = Listener(self.swarm, [eps[0], eps[1], eps[3]])
             record = w / "sitl"
             sitl = self._start("sitl", [
-                script("groundwatch-sitl"), "run", "--scenario", "town", "--sumo-net", "grid",
-                "--sumo-size", str(TOWN_SIZE), "--sumo-block", str(TOWN_BLOCK_M),
+                script("groundwatch-sitl"), "run", "--scenario", "town", "--sumo-net", str(net),
                 "--vehicles", str(a.vehicles),
                 "--inject", "weaving=1",
                 "--orbit-centre", f"{ORBIT_CENTRE_XY_M[0]},{ORBIT_CENTRE_XY_M[1]}", "--uavs", "2",

@@ -38,6 +38,19 @@ def script(name: str) -> str:
 _HANDED_OUT: set[int] = set()  # TCP ports free_tcp_port has returned in this process
 
 
+def pid_running(pid: int) -> bool:
+    """Whether process ``pid`` exists and is not a zombie (gone as far as running goes)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
 def free_tcp_port() -> int:
     """A TCP port free on loopback now and not returned before by this process: the kernel may hand
     the same ephemeral port to consecutive binds, and callers take several before anything listens on

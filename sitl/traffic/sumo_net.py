@@ -23,14 +23,14 @@ import", "Simulation/SublaneModel".
 
 from __future__ import annotations
 
-import math
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from sitl.traffic.sumo_scenario import SumoError, run_sumo_tool, sumo_env, sumo_home
+from sitl.traffic.sumo_scenario import SumoError, check_range, run_sumo_tool, sumo_env, sumo_home
 
-__all__ = ["NETWORK_KINDS", "NetworkSpec", "convert_osm", "make_network", "write_small_osm"]
+__all__ = ["NETWORK_KINDS", "NetworkSpec", "centring_offset", "convert_osm", "make_network",
+           "write_small_osm"]
 
 NETWORK_KINDS = ("grid", "spider", "rand")
 
@@ -69,11 +69,14 @@ class NetworkSpec:
             ("seed", self.seed, 0, 2**31 - 1, True),
         )
         for name, v, lo, hi, integer in checks:
-            ok = isinstance(v, int) and not isinstance(v, bool) if integer else isinstance(v, int | float)
-            if not ok or not math.isfinite(v) or not lo <= v <= hi:
-                raise ValueError(
-                    f"{name}={v!r}: must be {'an integer' if integer else 'a number'} in [{lo}, {hi}]"
-                )
+            check_range(name, v, lo, hi, integer)
+
+
+def centring_offset(net, centre_enu_m: tuple[float, float]) -> tuple[float, float]:
+    """The offset (ENU = network + offset) that puts a sumolib network's bounding-box centre on
+    ``centre_enu_m``: how the emulator places a network without geo-reference."""
+    x0, y0, x1, y1 = net.getBoundary()
+    return (centre_enu_m[0] - (x0 + x1) / 2, centre_enu_m[1] - (y0 + y1) / 2)
 
 
 def _common(spec: NetworkSpec) -> list[str]:

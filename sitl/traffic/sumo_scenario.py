@@ -23,7 +23,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-__all__ = ["SumoError", "make_sumo_scenario", "run_sumo_tool", "sumo_available", "sumo_env", "sumo_home"]
+__all__ = ["SumoError", "check_range", "make_sumo_scenario", "run_sumo_tool", "sumo_available", "sumo_env",
+           "sumo_home"]
 
 RUN_TIMEOUT_S = 300.0
 
@@ -52,7 +53,9 @@ def sumo_available() -> bool:
     return True
 
 
-def _check(name: str, value, lo: float, hi: float, integer: bool = False):
+def check_range(name: str, value, lo: float, hi: float, integer: bool = False):
+    """``value`` if it is a finite number (an integer with ``integer``) in [lo, hi]; else a ValueError
+    naming the field, the value and the range."""
     ok = isinstance(value, int) and not isinstance(value, bool) if integer else isinstance(value, int | float)
     if not ok or not math.isfinite(value) or not lo <= value <= hi:
         kind = "an integer" if integer else "a number"
@@ -90,13 +93,13 @@ def make_sumo_scenario(
     seed: int = 0,
 ) -> Path:
     """Generate a grid network, random trips and a SUMO run in ``out_dir``; return the FCD file's path."""
-    _check("grid", grid, 2, 30, integer=True)
-    _check("block_m", block_m, 20.0, 2000.0)
-    _check("lanes", lanes, 1, 4, integer=True)
-    _check("vehicles", vehicles, 1, 10000, integer=True)
-    _check("duration_s", duration_s, 1.0, 86400.0)
-    _check("step_s", step_s, 0.01, 10.0)
-    _check("seed", seed, 0, 2**31 - 1, integer=True)
+    check_range("grid", grid, 2, 30, integer=True)
+    check_range("block_m", block_m, 20.0, 2000.0)
+    check_range("lanes", lanes, 1, 4, integer=True)
+    check_range("vehicles", vehicles, 1, 10000, integer=True)
+    check_range("duration_s", duration_s, 1.0, 86400.0)
+    check_range("step_s", step_s, 0.01, 10.0)
+    check_range("seed", seed, 0, 2**31 - 1, integer=True)
     home = sumo_home()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -111,9 +111,9 @@ def test_quick_run_reports_the_contract_keys_for_both_profiles(tmp_path):
 def test_with_map_the_configs_name_the_network_the_emulator_runs_on(tmp_path):
     import tomllib
 
-    from bench.alerts import RunSpec, map_toml, road_map_of, sitl_args
+    from bench.alerts import RunSpec, road_map_of, sitl_args
     from payload.config import MapSection, OriginSection
-    from sitl.demo import payload_toml
+    from sitl.demo import map_toml, payload_toml
 
     spec = RunSpec("spider", 100, "paper", 1.0, 0.0, 10, 60.0, 10.0, "weaving=1", road_map=True)
     net, offset = road_map_of(spec, tmp_path)

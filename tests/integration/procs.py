@@ -25,23 +25,10 @@ import numpy as np
 
 from payload import keys, wire
 from payload.adapters.zenoh_bus import Bus, ZenohSettings
-from sitl.demo_procs import free_tcp_port, free_udp_base  # noqa: F401 -- the tests' helpers
+from sitl.demo_procs import free_tcp_port, free_udp_base, pid_running  # noqa: F401 -- the tests' helpers
 
 VENV_BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[2]
-
-
-def pid_running(pid: int) -> bool:
-    """Whether process ``pid`` exists and is not a zombie (gone as far as running goes)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().split(")")[-1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
 
 
 def loopback(port: int) -> str:

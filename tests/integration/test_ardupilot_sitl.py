@@ -35,7 +35,6 @@ detections, boot time for the pose; SYSTEM_TIME's offset holds to 1 ms there), ~
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import threading
@@ -47,6 +46,7 @@ import pytest
 
 from groundlink.alerts import parse_alert_text
 from payload.maths.frames import NED_TO_ENU, euler_to_quaternion, gimbal_rotation_to_ned
+from sitl.demo import groundlink_toml
 from sitl.flight import FlightPose
 from sitl.gimbal import Gimbal, RoiPointing
 from tests.integration import ardupilot as ap
@@ -76,33 +76,6 @@ pytestmark = pytest.mark.timeout(300)
 def _home(east_m: float, north_m: float, heading_deg: float) -> str:
     lat, lon, _ = pymap3d.enu2geodetic(east_m, north_m, 0.0, *ORIGIN)
     return f"{lat:.7f},{lon:.7f},{ORIGIN[2]:g},{heading_deg:g}"
-
-
-def _groundlink_toml(swarm, listen, connect, gcs_port, serial5, db) -> str:
-    uavs = "".join(f'  {{ sysid = {i + 1}, url = "{u}" }},\n' for i, u in enumerate(serial5))
-    return f"""
-[swarm]
-name = "{swarm}"
-[origin]
-lat_deg = {ORIGIN[0]}
-lon_deg = {ORIGIN[1]}
-alt_m = {ORIGIN[2]}
-[zenoh]
-mode = "peer"
-listen = ["{listen}"]
-connect = {json.dumps(connect)}
-multicast_scouting = false
-[mavlink]
-gcs_urls = ["udpout:127.0.0.1:{gcs_port}"]
-uavs = [
-{uavs}]
-roi = true
-roi_level = "suspicious"
-[record]
-path = "{db}"
-[process]
-status_interval_s = 2.0
-"""
 
 
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
@@ -218,7 +191,8 @@ def test_copter_and_plane_sitl_track_fuse_alert_and_point(vehicles, procs, tmp_p
     db = tmp_path / "record.db"
     gl_cfg = tmp_path / "groundlink.toml"
     serial5 = [s.url(5) for s in sitls]
-    gl_cfg.write_text(_groundlink_toml(swarm, eps[3], eps[:2], gcs_direct.port, serial5, db))
+    gl_cfg.write_text(groundlink_toml(swarm, eps[3], eps[:2], gcs_direct.port, 0, db, status_interval_s=2.0,
+                                      uav_urls=serial5, origin=ORIGIN, roi_level="suspicious"))
     recorder = TrackRecorder(swarm, eps[:2])
     try:
         groundlink = procs.start("groundlink", [str(VENV_BIN / "groundwatch-groundlink"), "run", "--config",
