@@ -53,7 +53,9 @@ def check_against_truth(src: MavlinkPoseSource, truth: EmulatedPose, span_s: flo
     """Pose at the position samples' own times of the last ``span_s`` (so that the emulator's irregular
     timing on a loaded machine does not enter): position and velocity to the wire's resolution, the sensor
     rotation (attitude and gimbal interpolated to those times) to float32's."""
-    assert wait_until(lambda: src.now_s() > span_s + 1.0, WAIT_S), src.missing() or src.stats
+    # a span past the streams' first second: once, in a make test run, a position sample came late there
+    # (the source counted a gap, and rightly had no pose in it); why it came late is not known
+    assert wait_until(lambda: src.now_s() > span_s + 2.0, WAIT_S), src.missing() or src.stats
     hi = src.now_s()
     times = [t for t in list(src._pos.t) if hi - span_s <= t <= hi]
     assert len(times) >= 10, times
