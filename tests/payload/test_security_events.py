@@ -147,6 +147,9 @@ def test_gate_tells_each_refused_frame_to_its_owner():
     genuine = sign_frame(bytes(tx.heartbeat_encode(2, 3, 0, 0, 4).pack(tx)), tx)
     plain = bytes(mavlink.MAVLink(None, srcSystem=1, srcComponent=1).heartbeat_encode(2, 3, 0, 0, 4).pack(
         mavlink.MAVLink(None, srcSystem=1, srcComponent=1)))
+    # newer than the genuine frame's timestamp (both come from the clock in 10 us units and the two may tie,
+    # which pymavlink, checking the timestamp first, takes for a replay): the wrong key is what is refused
+    forger.signing.timestamp = max(forger.signing.timestamp, tx.signing.timestamp + 1)
     forged = sign_frame(bytes(forger.heartbeat_encode(2, 3, 0, 0, 4).pack(forger)), forger)
     for f in (genuine, genuine, plain, forged):
         rx.parse_buffer(f)
